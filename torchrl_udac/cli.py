@@ -71,7 +71,9 @@ class TrainConfig:
         distortion: ``cvar``, ``wang``, ``cpw``, ``pow`` or ``neutral``.
         distortion_params: JSON object of the distortion's parameters (``""``: its default,
             CVaR alpha 0.1).
-        hidden: hidden width of every network (three hidden layers each).
+        hidden: hidden width of the behaviour, classifier and perturbation networks (three
+            hidden layers each), and of the baselines' networks.
+        critic_hidden: hidden width of UDAC's quantile critic (three hidden layers).
         diffusion_steps: diffusion steps ``N``.
         guidance_scale: classifier guidance scale (0: no guidance at sampling).
         label: guidance labels: ``top_return``, ``no_risk`` or ``none`` (no classifier).
@@ -119,6 +121,7 @@ class TrainConfig:
     distortion: str = "cvar"
     distortion_params: str = ""
     hidden: int = 256
+    critic_hidden: int = 64
     diffusion_steps: int = 5
     guidance_scale: float = 0.0
     label: str = "top_return"
@@ -186,6 +189,7 @@ class TrainConfig:
             "lam": self.lam,
             "num_steps": self.diffusion_steps,
             "hidden": self.hidden,
+            "critic_hidden": self.critic_hidden,
             "guidance_scale": self.guidance_scale,
             "num_classes": None if self.label == "none" else 2,
             "distortion": self.distortion,

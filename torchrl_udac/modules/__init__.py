@@ -1,6 +1,7 @@
 """Networks of UDAC: quantile critics, the diffusion behaviour model, its guidance classifier and
 the perturbation actor."""
 
+from torchrl_udac.modules.activations import Mish, mish
 from torchrl_udac.modules.actor import PerturbationActor
 from torchrl_udac.modules.classifier import GuidanceClassifier
 from torchrl_udac.modules.critic import QuantileCritic, make_quantile_critic
@@ -20,6 +21,7 @@ __all__ = [
     "DiffusionSchedule",
     "EnsembleLinear",
     "GuidanceClassifier",
+    "Mish",
     "NoisePredictor",
     "PerturbationActor",
     "QuantileCritic",
@@ -29,6 +31,7 @@ __all__ = [
     "make_beta_schedule",
     "make_mlp",
     "make_quantile_critic",
+    "mish",
     "cosine_features",
     "vp_beta_schedule",
 ]

@@ -7,6 +7,7 @@ from collections.abc import Sequence
 import torch
 from torch import nn
 
+from torchrl_udac.modules.activations import Mish
 from torchrl_udac.modules.embeddings import SinusoidalStepEmbedding
 from torchrl_udac.modules.mlp import make_mlp
 
@@ -30,7 +31,7 @@ class GuidanceClassifier(nn.Module):
         num_classes (int): number of label classes (at least 2). Defaults to 2.
         hidden_sizes (sequence of int): hidden sizes. Defaults to ``(256, 256, 256)``.
         step_embedding_dim (int): size of the step embedding. Defaults to 16.
-        activation (nn.Module class): Defaults to ``nn.Mish``.
+        activation (nn.Module class): Defaults to :class:`~torchrl_udac.modules.Mish`.
 
     Examples:
         >>> clf = GuidanceClassifier(3, 2, num_classes=4, hidden_sizes=(16,))
@@ -46,7 +47,7 @@ class GuidanceClassifier(nn.Module):
         num_classes: int = 2,
         hidden_sizes: Sequence[int] = (256, 256, 256),
         step_embedding_dim: int = 16,
-        activation: type[nn.Module] = nn.Mish,
+        activation: type[nn.Module] = Mish,
     ) -> None:
         super().__init__()
         if num_classes < 2:

@@ -9,6 +9,7 @@ from tensordict.nn import TensorDictModule
 from tensordict.utils import NestedKey
 from torch import nn
 
+from torchrl_udac.modules.activations import Mish
 from torchrl_udac.modules.embeddings import cosine_features
 from torchrl_udac.modules.mlp import EnsembleLinear
 
@@ -35,7 +36,7 @@ class QuantileCritic(nn.Module):
         head_sizes (sequence of int): hidden sizes of the head after the merge. Defaults to ``(256,)``
             (so three hidden layers of 256 in all).
         num_cosines (int): size of the cosine basis. Defaults to 64.
-        activation (nn.Module class): activation after every hidden layer. Defaults to ``nn.Mish``.
+        activation (nn.Module class): activation after every hidden layer. Defaults to :class:`~torchrl_udac.modules.Mish`.
         layer_norm (bool): a LayerNorm (without affine parameters) before each activation of
             ``psi`` and the head. Defaults to ``False``.
 
@@ -57,7 +58,7 @@ class QuantileCritic(nn.Module):
         feature_sizes: Sequence[int] = (256, 256),
         head_sizes: Sequence[int] = (256,),
         num_cosines: int = 64,
-        activation: type[nn.Module] = nn.Mish,
+        activation: type[nn.Module] = Mish,
         layer_norm: bool = False,
     ) -> None:
         super().__init__()

@@ -11,6 +11,7 @@ from tensordict.utils import NestedKey
 from torch import nn
 from torchrl.envs.utils import ExplorationType, exploration_type
 
+from torchrl_udac.modules.activations import Mish
 from torchrl_udac.modules.classifier import GuidanceClassifier
 from torchrl_udac.modules.embeddings import SinusoidalStepEmbedding
 from torchrl_udac.modules.mlp import make_mlp
@@ -52,7 +53,7 @@ class NoisePredictor(nn.Module):
         *,
         hidden_sizes: Sequence[int] = (256, 256, 256),
         step_embedding_dim: int = 16,
-        activation: type[nn.Module] = nn.Mish,
+        activation: type[nn.Module] = Mish,
     ) -> None:
         super().__init__()
         self.step_embedding = SinusoidalStepEmbedding(step_embedding_dim)

@@ -7,6 +7,8 @@ import math
 import torch
 from torch import nn
 
+from torchrl_udac.modules.activations import Mish
+
 __all__ = ["SinusoidalStepEmbedding", "cosine_features"]
 
 
@@ -44,7 +46,7 @@ class SinusoidalStepEmbedding(nn.Module):
         half = dim // 2
         freqs = torch.exp(-math.log(10000.0) * torch.arange(half) / (half - 1))
         self.register_buffer("freqs", freqs, persistent=False)
-        self.mlp = nn.Sequential(nn.Linear(dim, 2 * dim), nn.Mish(), nn.Linear(2 * dim, dim))
+        self.mlp = nn.Sequential(nn.Linear(dim, 2 * dim), Mish(), nn.Linear(2 * dim, dim))
 
     def sinusoids(self, step: torch.Tensor) -> torch.Tensor:
         arg = step.to(self.freqs.dtype).unsqueeze(-1) * self.freqs

@@ -8,6 +8,8 @@ from collections.abc import Sequence
 import torch
 from torch import nn
 
+from torchrl_udac.modules.activations import Mish
+
 __all__ = ["EnsembleLinear", "make_mlp"]
 
 
@@ -15,7 +17,7 @@ def make_mlp(
     in_features: int,
     out_features: int | None,
     hidden_sizes: Sequence[int] = (256, 256, 256),
-    activation: type[nn.Module] = nn.Mish,
+    activation: type[nn.Module] = Mish,
     layer_norm: bool = False,
 ) -> nn.Sequential:
     """``Linear -> [LayerNorm] -> activation`` per hidden size, then a last ``Linear`` to

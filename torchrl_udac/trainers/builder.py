@@ -30,6 +30,7 @@ def make_udac(
     schedule: str = "vp",
     hidden: int = 256,
     num_layers: int = 3,
+    critic_hidden: int | None = 64,
     guidance_scale: float = 0.0,
     guidance_class: int = 1,
     num_classes: int | None = 2,
@@ -48,9 +49,12 @@ def make_udac(
     :class:`~torchrl_udac.modules.DiffusionBehaviorModel` (with a
     :class:`~torchrl_udac.modules.GuidanceClassifier` unless ``num_classes`` is ``None``); the
     critic is :func:`~torchrl_udac.modules.make_quantile_critic` with two members. Every network
-    has ``num_layers`` hidden layers of ``hidden`` units with Mish (the paper's 256-wide,
-    three-layer choice by default; the critic splits its layers between the state-action
-    features and the head after the quantile merge).
+    has ``num_layers`` hidden layers with Mish: ``hidden`` units (the paper's 256) for the
+    behaviour model, the classifier and the perturbation network, ``critic_hidden`` units (the
+    64 of the paper's critic paragraph) for the critic, which splits its layers between the
+    state-action features and the head after the quantile merge. The critic's head runs once
+    per (sample, quantile level) pair, ``N + K = 64`` times per sample in the critic loss, so
+    its width sets most of an update's cost.
 
     Args:
         observation_dim: size of the observation.
@@ -64,6 +68,8 @@ def make_udac(
         schedule: ``"vp"``, ``"linear"`` or ``"cosine"``. Defaults to ``"vp"``.
         hidden: width of the hidden layers. Defaults to 256.
         num_layers: number of hidden layers (at least 2). Defaults to 3.
+        critic_hidden: width of the critic's hidden layers (``None``: ``hidden``). Defaults
+            to 64.
         guidance_scale: classifier guidance scale ``w`` (0 disables guidance). Defaults to 0.
         guidance_class: the wanted class ``y*``. Defaults to 1.
         num_classes: classes of the guidance classifier; ``None`` builds no classifier.
@@ -89,9 +95,10 @@ def make_udac(
             f"observation_dim and action_dim must be positive, got {observation_dim} and "
             f"{action_dim}."
         )
-    if hidden < 1 or num_layers < 2:
+    if hidden < 1 or num_layers < 2 or (critic_hidden is not None and critic_hidden < 1):
         raise ValueError(
-            f"hidden must be >= 1 and num_layers >= 2, got hidden={hidden}, num_layers={num_layers}."
+            "hidden and critic_hidden must be >= 1 and num_layers >= 2, got "
+            f"hidden={hidden}, critic_hidden={critic_hidden}, num_layers={num_layers}."
         )
     if distortion_params is None and distortion == "cvar":
         distortion_params = {"alpha": 0.1}
@@ -120,11 +127,12 @@ def make_udac(
         lam=lam,
         perturbation=make_mlp(observation_dim + action_dim, action_dim, sizes),
     )
+    critic_sizes = sizes if critic_hidden is None else (critic_hidden,) * num_layers
     critic = make_quantile_critic(
         observation_dim,
         action_dim,
-        feature_sizes=sizes[: num_layers - 1],
-        head_sizes=sizes[num_layers - 1 :],
+        feature_sizes=critic_sizes[: num_layers - 1],
+        head_sizes=critic_sizes[num_layers - 1 :],
     )
     loss = UDACLoss(
         actor,

@@ -1,0 +1,74 @@
+"""Mish, ``x tanh(softplus(x))``, computed from one sigmoid.
+
+PyTorch's CPU kernel for ``torch.nn.functional.mish`` evaluates a softplus and a tanh per element;
+UDAC's critic applies Mish to every (sample, quantile level) pair and its diffusion chain to every
+reverse step, so the activation was a large share of an update. With ``s = sigmoid(x)`` and
+``q = (1 - s)^2 = sigmoid(-x)^2``,
+
+    tanh(softplus(x)) = ((1 + e^x)^2 - 1) / ((1 + e^x)^2 + 1) = 2 / (1 + q) - 1,
+
+one transcendental function and in-place arithmetic on a single buffer. The gradient reuses ``s``
+and ``t = tanh(softplus(x))``: ``d/dx mish(x) = t + x s (1 - t^2)`` (recomputed with differentiable operations when a
+second derivative is asked for). Values agree with PyTorch's
+to float32 rounding (absolute error below ``1e-6 |x|``).
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+from torch.nn import functional as F
+
+__all__ = ["Mish", "mish"]
+
+
+def _tanh_softplus_(s: torch.Tensor) -> torch.Tensor:
+    """``tanh(softplus(x))`` from ``s = sigmoid(x)``, overwriting ``s``."""
+    return s.sub_(1.0).square_().add_(1.0).reciprocal_().mul_(2.0).sub_(1.0)
+
+
+class _MishFunction(torch.autograd.Function):
+    @staticmethod
+    def forward(ctx, x: torch.Tensor) -> torch.Tensor:
+        s = torch.sigmoid(x)
+        t = _tanh_softplus_(s.clone())
+        ctx.save_for_backward(x, s, t)
+        return x * t
+
+    @staticmethod
+    def backward(ctx, grad: torch.Tensor) -> torch.Tensor:
+        x, s, t = ctx.saved_tensors
+        if torch.is_grad_enabled():
+            # create_graph=True: a differentiable slope, recomputed from x (s and t carry no graph)
+            s = torch.sigmoid(x)
+            t = torch.tanh(F.softplus(x))
+            return grad * (t + x * s * (1 - t * t))
+        slope = torch.mul(t, t).neg_().add_(1.0).mul_(s).mul_(x).add_(t)
+        return slope.mul_(grad)
+
+
+def mish(x: torch.Tensor) -> torch.Tensor:
+    """Mish of ``x``, equal to :func:`torch.nn.functional.mish` up to float rounding.
+
+    Without autograd it saves nothing for the backward pass.
+
+    Examples:
+        >>> x = torch.linspace(-10, 10, 101)
+        >>> torch.allclose(mish(x), torch.nn.functional.mish(x), rtol=1e-5, atol=1e-6)
+        True
+    """
+    if torch.is_grad_enabled() and x.requires_grad:
+        return _MishFunction.apply(x)
+    return _tanh_softplus_(torch.sigmoid(x)).mul_(x)
+
+
+class Mish(nn.Module):
+    """Drop-in for :class:`torch.nn.Mish` with a faster CPU path (see :func:`mish`).
+
+    Examples:
+        >>> Mish()(torch.zeros(3))
+        tensor([0., 0., 0.])
+    """
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return mish(x)
