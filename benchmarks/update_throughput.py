@@ -3,12 +3,14 @@
 Both run on random data shaped like HalfCheetah (17-d observations, 6-d actions in [-1, 1]),
 batch 256, Adam and ``SoftUpdate``:
 
-- **UDAC**: ``make_udac`` defaults (twin IQN critics, N = K = 32 quantile levels, 5 diffusion
-  steps, 3 x 256 Mish networks, guidance classifier) stepped by ``UDACStepper`` exactly as the
+- **UDAC**: ``make_udac`` defaults (twin 3 x 64 IQN critics, N = K = 32 quantile levels,
+  5 diffusion steps, 3 x 256 Mish behaviour, classifier and perturbation networks) stepped by ``UDACStepper`` exactly as the
   trainer steps it, with guidance off (``w = 0``) and on (``w = 1``: the target action's diffusion
   chain then takes one classifier gradient per reverse step).
 - **TD3+BC**: TorchRL's ``TD3BCLoss`` with two separately built 3 x 256 Mish critics and a
-  3 x 256 Mish tanh actor, both losses and both Adam steps at every update.
+  3 x 256 Mish tanh actor, both losses and both Adam steps at every update. Its networks use
+  ``torch.nn.Mish``, as a TorchRL user's would; the same update with this package's faster
+  :class:`~torchrl_udac.modules.Mish` is printed beside it.
 
 The script also prints a per-part breakdown of one UDAC update and the policy latency (one
 observation, and a batch of 256) under TorchRL's deterministic exploration.
@@ -37,7 +39,7 @@ from torchrl.data import Bounded
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.objectives import SoftUpdate, TD3BCLoss
 
-from torchrl_udac.modules import make_mlp
+from torchrl_udac.modules import Mish, make_mlp
 from torchrl_udac.trainers import make_udac
 from torchrl_udac.trainers.stepper import UDACStepper
 
@@ -81,10 +83,10 @@ def median_time(fn, args, device) -> float:
     return statistics.median(time_block(fn, args.steps, device) for _ in range(args.repeats))
 
 
-def make_td3bc(device: torch.device):
+def make_td3bc(device: torch.device, activation: type[nn.Module] = nn.Mish):
     sizes = (256, 256, 256)
     actor = TensorDictModule(
-        nn.Sequential(make_mlp(OBS_DIM, ACT_DIM, sizes), nn.Tanh()),
+        nn.Sequential(make_mlp(OBS_DIM, ACT_DIM, sizes, activation), nn.Tanh()),
         in_keys=["observation"],
         out_keys=["action"],
     )
@@ -92,7 +94,7 @@ def make_td3bc(device: torch.device):
     class Critic(nn.Module):
         def __init__(self):
             super().__init__()
-            self.net = make_mlp(OBS_DIM + ACT_DIM, 1, sizes)
+            self.net = make_mlp(OBS_DIM + ACT_DIM, 1, sizes, activation)
 
         def forward(self, observation, action):
             return self.net(torch.cat([observation, action], -1))
@@ -215,13 +217,17 @@ def main(argv=None) -> None:
             udac_parts = (actor, loss, stepper)
     t_td3bc = median_time(lambda: td3bc_step(*td3bc, batch), args, device)  # re-measure: drift
     rates["TD3+BC (TorchRL TD3BCLoss)"] = 0.5 * (rates["TD3+BC (TorchRL TD3BCLoss)"] + 1 / t_td3bc)
+    fast = make_td3bc(device, Mish)
+    rates["TD3+BC, this package's Mish"] = 1 / median_time(
+        lambda: td3bc_step(*fast, batch), args, device
+    )
 
     print("\nupdate throughput (gradient steps / s, median):")
     for name, rate in rates.items():
         print(f"  {name:<40s} {rate:8.2f}")
     base = rates["TD3+BC (TorchRL TD3BCLoss)"]
     for name, rate in rates.items():
-        if name.startswith("UDAC"):
+        if name.startswith("UDAC") or "package's Mish" in name:
             print(f"  ratio {name} / TD3+BC: {rate / base:.3f}")
 
     actor, loss, stepper = udac_parts

@@ -24,41 +24,64 @@ __all__ = ["Mish", "mish"]
 
 def _tanh_softplus_(s: torch.Tensor) -> torch.Tensor:
     """``tanh(softplus(x))`` from ``s = sigmoid(x)``, overwriting ``s``."""
-    return s.sub_(1.0).square_().add_(1.0).reciprocal_().mul_(2.0).sub_(1.0)
+    u = s.sub_(1.0)
+    return u.mul_(u).add_(1.0).reciprocal_().mul_(2.0).sub_(1.0)
 
 
 class _MishFunction(torch.autograd.Function):
-    @staticmethod
-    def forward(ctx, x: torch.Tensor) -> torch.Tensor:
-        s = torch.sigmoid(x)
-        t = _tanh_softplus_(s.clone())
-        ctx.save_for_backward(x, s, t)
-        return x * t
+    generate_vmap_rule = True  # TorchRL's losses vmap their critics over stacked parameters
 
     @staticmethod
-    def backward(ctx, grad: torch.Tensor) -> torch.Tensor:
+    def forward(x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        s = torch.sigmoid(x)
+        t = _tanh_softplus_(s.clone())
+        return x * t, s, t
+
+    @staticmethod
+    def setup_context(ctx, inputs, output) -> None:
+        (x,) = inputs
+        _, s, t = output
+        ctx.mark_non_differentiable(s, t)
+        ctx.set_materialize_grads(False)  # no zero-filled gradients for s and t
+        ctx.save_for_backward(x, s, t)
+
+    @staticmethod
+    def backward(ctx, grad: torch.Tensor | None, *_) -> torch.Tensor | None:
+        if grad is None:
+            return None
         x, s, t = ctx.saved_tensors
         if torch.is_grad_enabled():
             # create_graph=True: a differentiable slope, recomputed from x (s and t carry no graph)
             s = torch.sigmoid(x)
             t = torch.tanh(F.softplus(x))
             return grad * (t + x * s * (1 - t * t))
-        slope = torch.mul(t, t).neg_().add_(1.0).mul_(s).mul_(x).add_(t)
-        return slope.mul_(grad)
+        return torch.mul(t, t).neg_().add_(1.0).mul_(s).mul_(x).add_(t).mul_(grad)
+
+
+#: below these many elements PyTorch's single kernel beats the few in-place passes (their launch
+#: cost), without and with autograd (which adds a saved buffer and a backward pass)
+SMALL_TENSOR = 8192
+SMALL_TENSOR_GRAD = 131072
 
 
 def mish(x: torch.Tensor) -> torch.Tensor:
     """Mish of ``x``, equal to :func:`torch.nn.functional.mish` up to float rounding.
 
-    Without autograd it saves nothing for the backward pass.
+    With autograd off it works in place on one buffer and saves nothing for a backward pass.
+    Tensors of fewer than ``SMALL_TENSOR`` elements (``SMALL_TENSOR_GRAD`` with autograd on) go
+    to PyTorch's kernel.
 
     Examples:
         >>> x = torch.linspace(-10, 10, 101)
         >>> torch.allclose(mish(x), torch.nn.functional.mish(x), rtol=1e-5, atol=1e-6)
         True
     """
-    if torch.is_grad_enabled() and x.requires_grad:
-        return _MishFunction.apply(x)
+    if torch.is_grad_enabled():
+        if x.numel() < SMALL_TENSOR_GRAD:
+            return F.mish(x)
+        return _MishFunction.apply(x)[0]
+    if x.numel() < SMALL_TENSOR:
+        return F.mish(x)
     return _tanh_softplus_(torch.sigmoid(x)).mul_(x)
 
 
