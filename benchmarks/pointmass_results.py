@@ -17,7 +17,7 @@ Usage::
         [--guidance-scale 1.0] [--eval-interval N] [--threads 1] [--dry-run] [--report-only] \\
         [--train-args "--datasets-root DIR ..."]
 
-``--dry-run`` prints the commands and runs nothing. The UDAC rows are guided (``--guidance-scale``
+``--dry-run`` prints the commands and runs nothing; ``--lams ""`` skips the lambda ablation. The UDAC rows are guided (``--guidance-scale``
 is passed to ``udac`` and ``udac-neutral``; ``udac-noguidance`` sets it to 0), and the lambda
 ablation trains ``udac`` at each lambda (the main ``udac`` runs are reused for the lambda they
 were trained with).
@@ -85,10 +85,13 @@ class Run:
 
 
 def _floats(text: str) -> list[float]:
-    values = [float(v) for v in text.split(",") if v.strip()]
-    if not values:
-        raise argparse.ArgumentTypeError(f"expected comma-separated numbers, got {text!r}")
-    return values
+    """Comma-separated numbers; an empty string is an empty list (no lambda ablation)."""
+    try:
+        return [float(v) for v in text.split(",") if v.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"expected comma-separated numbers, got {text!r}"
+        ) from None
 
 
 def _ints(text: str) -> list[int]:

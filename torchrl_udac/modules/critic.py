@@ -32,11 +32,14 @@ class QuantileCritic(nn.Module):
     Keyword Args:
         num_critics (int): number of members (2 for UDAC's twin critics). Defaults to 2.
         feature_sizes (sequence of int): hidden sizes of ``psi``; its last size is the embedding
-            size shared with ``phi``. Defaults to ``(256, 256)``.
-        head_sizes (sequence of int): hidden sizes of the head after the merge. Defaults to ``(256,)``
-            (so three hidden layers of 256 in all).
+            size shared with ``phi``. Defaults to ``(64, 64)``.
+        head_sizes (sequence of int): hidden sizes of the head after the merge. Defaults to
+            ``(64,)``: three hidden layers of 64 in all, the critic of the paper's critic
+            paragraph. The head and ``phi`` run once per (sample, level) pair, so these widths
+            set most of the critic's cost.
         num_cosines (int): size of the cosine basis. Defaults to 64.
-        activation (nn.Module class): activation after every hidden layer. Defaults to :class:`~torchrl_udac.modules.Mish`.
+        activation (nn.Module class): activation after every hidden layer. Defaults to
+            :class:`~torchrl_udac.modules.Mish`.
         layer_norm (bool): a LayerNorm (without affine parameters) before each activation of
             ``psi`` and the head. Defaults to ``False``.
 
@@ -55,8 +58,8 @@ class QuantileCritic(nn.Module):
         action_dim: int,
         *,
         num_critics: int = 2,
-        feature_sizes: Sequence[int] = (256, 256),
-        head_sizes: Sequence[int] = (256,),
+        feature_sizes: Sequence[int] = (64, 64),
+        head_sizes: Sequence[int] = (64,),
         num_cosines: int = 64,
         activation: type[nn.Module] = Mish,
         layer_norm: bool = False,
