@@ -260,8 +260,8 @@ def build_report(args: argparse.Namespace, runs: Sequence[Run], figure: Path) ->
     lines = [
         "# Risky PointMass results",
         "",
-        f"Measured here: {len(args.seeds)} seed(s) ({', '.join(map(str, args.seeds))}), "
-        f"{args.steps} gradient steps of batch {config.get('batch_size', '?')}, "
+        f"Measured here: seeds {', '.join(map(str, args.seeds))} where finished (the count of "
+        f"each row is below the table), {args.steps} gradient steps of batch {config.get('batch_size', '?')}, "
         f"{args.eval_episodes} evaluation episodes of the final checkpoint per run, dataset "
         f"`{first.get('dataset_id', '?')}`. Cells are mean (std) over seeds. Rows marked "
         '"(paper, quoted)" are copied from the UDAC paper (5 seeds, 100 episodes); every other '
@@ -272,6 +272,16 @@ def build_report(args: argparse.Namespace, runs: Sequence[Run], figure: Path) ->
         table.to_markdown().rstrip("\n"),
         "",
     ]
+    seeds: dict[str, list[int]] = {}
+    for run in runs:
+        if run.group == "main" and run.output_dir in summaries:
+            seeds.setdefault(METHODS[run.method], []).append(run.seed)
+    if seeds:
+        per_row = "; ".join(
+            f"{name} {len(values)} ({', '.join(map(str, values))})"
+            for name, values in seeds.items()
+        )
+        lines += [f"Seeds per measured row: {per_row}.", ""]
     missing = [run for run in runs if not run.done]
     if missing:
         lines += [f"Missing runs (not finished, not in the table): {len(missing)}.", ""]

@@ -79,8 +79,13 @@ def test_tiny_grid_writes_the_report(harness, datasets_root, tmp_path, capsys): 
     assert any(r.startswith("| UDAC (paper, quoted) | -5.8 (1.4) |") for r in rows)
     assert any(r.startswith("| CQL (paper, quoted) | ") for r in rows)
     assert report.count("`udac train --method") == 3  # the command of every run
+    assert "Seeds per measured row: TD3+BC 1 (0); UDAC 1 (0)." in report
     assert "| 1 | " in report and "| 0.25 | " in report  # the lambda table
     assert (out / "lambda_cvar.png").stat().st_size > 0
+
+    # An empty --lams plans no lambda ablation.
+    assert harness.main([*argv[: argv.index("--lams")], "--lams", "", "--dry-run"]) == 0
+    assert "--lam " not in capsys.readouterr().out
 
     # A second call keeps the finished runs and only rewrites the report.
     assert harness.main(argv) == 0
