@@ -113,3 +113,12 @@ def test_under_vmap_with_autograd_like_torchrl_ensembles():
     (g_ours,) = torch.autograd.grad(ours.sum(), weights)
     (g_theirs,) = torch.autograd.grad(theirs.sum(), weights)
     torch.testing.assert_close(g_ours, g_theirs, rtol=1e-5, atol=1e-5)
+
+
+def test_only_cpu_tensors_take_the_in_place_path(monkeypatch):
+    calls = []
+    monkeypatch.setattr(F, "mish", lambda x: calls.append(x.device.type) or x)
+    with torch.no_grad():
+        mish(torch.randn(SMALL_TENSOR_GRAD, device="meta"))
+        mish(torch.randn(SMALL_TENSOR_GRAD))
+    assert calls == ["meta"]

@@ -8,9 +8,10 @@ reverse step, so the activation was a large share of an update. With ``s = sigmo
     tanh(softplus(x)) = ((1 + e^x)^2 - 1) / ((1 + e^x)^2 + 1) = 2 / (1 + q) - 1,
 
 one transcendental function and in-place arithmetic on a single buffer. The gradient reuses ``s``
-and ``t = tanh(softplus(x))``: ``d/dx mish(x) = t + x s (1 - t^2)`` (recomputed with differentiable operations when a
-second derivative is asked for). Values agree with PyTorch's
-to float32 rounding (absolute error below ``1e-6 |x|``).
+and ``t = tanh(softplus(x))``: ``d/dx mish(x) = t + x s (1 - t^2)``, recomputed with
+differentiable operations when a second derivative is asked for. Values agree with PyTorch's to
+float32 rounding (absolute error below ``1e-6 max(1, |x|)``). Only CPU tensors take this path: on
+a GPU, PyTorch's fused kernel is already cheap.
 """
 
 from __future__ import annotations
@@ -68,14 +69,16 @@ def mish(x: torch.Tensor) -> torch.Tensor:
     """Mish of ``x``, equal to :func:`torch.nn.functional.mish` up to float rounding.
 
     With autograd off it works in place on one buffer and saves nothing for a backward pass.
-    Tensors of fewer than ``SMALL_TENSOR`` elements (``SMALL_TENSOR_GRAD`` with autograd on) go
-    to PyTorch's kernel.
+    Tensors off the CPU, and tensors of fewer than ``SMALL_TENSOR`` elements
+    (``SMALL_TENSOR_GRAD`` with autograd on), go to PyTorch's kernel.
 
     Examples:
         >>> x = torch.linspace(-10, 10, 101)
         >>> torch.allclose(mish(x), torch.nn.functional.mish(x), rtol=1e-5, atol=1e-6)
         True
     """
+    if x.device.type != "cpu":
+        return F.mish(x)
     if torch.is_grad_enabled():
         if x.numel() < SMALL_TENSOR_GRAD:
             return F.mish(x)
