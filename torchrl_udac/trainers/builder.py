@@ -66,7 +66,8 @@ def make_udac(
         lam: perturbation scale ``lambda`` in ``[0, 1]``. Defaults to 0.25.
         num_steps: diffusion steps. Defaults to 5.
         schedule: ``"vp"``, ``"linear"`` or ``"cosine"``. Defaults to ``"vp"``.
-        hidden: width of the hidden layers. Defaults to 256.
+        hidden: width of the behaviour, classifier and perturbation networks' hidden layers.
+            Defaults to 256.
         num_layers: number of hidden layers (at least 2). Defaults to 3.
         critic_hidden: width of the critic's hidden layers (``None``: ``hidden``). Defaults
             to 64.
