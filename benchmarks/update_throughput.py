@@ -5,8 +5,9 @@ batch 256, Adam and ``SoftUpdate``:
 
 - **UDAC**: ``make_udac`` defaults (twin 3 x 64 IQN critics, N = K = 32 quantile levels,
   5 diffusion steps, 3 x 256 Mish behaviour, classifier and perturbation networks) stepped by
-  ``UDACStepper`` exactly as the trainer steps it, with guidance off (``w = 0``) and on (``w = 1``: the target action's diffusion
-  chain then takes one classifier gradient per reverse step).
+  ``UDACStepper`` exactly as the trainer steps it, with guidance off (``w = 0``) and on
+  (``w = 1``: the target action's diffusion chain then takes one classifier gradient per
+  reverse step).
 - **TD3+BC**: TorchRL's ``TD3BCLoss`` with two separately built 3 x 256 Mish critics and a
   3 x 256 Mish tanh actor, both losses and both Adam steps at every update. Its networks use
   ``torch.nn.Mish``, as a TorchRL user's would; the same update with this package's faster
