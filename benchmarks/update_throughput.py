@@ -19,7 +19,7 @@ observation, and a batch of 256) under TorchRL's deterministic exploration.
 Usage::
 
     python benchmarks/update_throughput.py [--device cpu|cuda] [--threads N] [--repeats 5]
-        [--steps 20] [--warmup 3] [--batch-size 256]
+        [--steps 20] [--warmup 3] [--batch-size 256] [--critic-hidden 64]
 
 Figures are medians over ``--repeats`` timed blocks of ``--steps`` updates after ``--warmup``
 updates; machines are noisy, so compare the ratio printed at the end, measured in the same run.
@@ -128,8 +128,10 @@ def td3bc_step(loss, opt_actor, opt_critic, updater, batch) -> None:
     updater.step()
 
 
-def build_udac(device: torch.device, guidance_scale: float):
-    actor, critic, loss = make_udac(OBS_DIM, ACT_DIM, guidance_scale=guidance_scale)
+def build_udac(device: torch.device, guidance_scale: float, critic_hidden: int = 64):
+    actor, critic, loss = make_udac(
+        OBS_DIM, ACT_DIM, guidance_scale=guidance_scale, critic_hidden=critic_hidden
+    )
     loss = loss.to(device)
     return actor, loss, UDACStepper(loss)
 
@@ -190,6 +192,9 @@ def main(argv=None) -> None:
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--threads", type=int, default=None)
     parser.add_argument("--batch-size", type=int, default=256)
+    parser.add_argument(
+        "--critic-hidden", type=int, default=64, help="UDAC critic width (make_udac's default: 64)"
+    )
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--steps", type=int, default=20)
     parser.add_argument("--warmup", type=int, default=3)
@@ -202,6 +207,7 @@ def main(argv=None) -> None:
     batch = random_batch(args.batch_size, device)
     print(
         f"config: device={device} threads={torch.get_num_threads()} batch={args.batch_size} "
+        f"critic_hidden={args.critic_hidden} "
         f"obs={OBS_DIM} act={ACT_DIM} repeats={args.repeats} steps={args.steps} "
         f"warmup={args.warmup} torch={torch.__version__}"
     )
@@ -211,9 +217,9 @@ def main(argv=None) -> None:
     rates = {"TD3+BC (TorchRL TD3BCLoss)": 1 / t_td3bc}
     udac_parts = None
     for w in (0.0, 1.0):
-        actor, loss, stepper = build_udac(device, w)
+        actor, loss, stepper = build_udac(device, w, args.critic_hidden)
         t = median_time(lambda stepper=stepper: stepper.step(None, batch), args, device)
-        rates[f"UDAC default, guidance w={w:g}"] = 1 / t
+        rates[f"UDAC, guidance w={w:g}"] = 1 / t
         if w == 0.0:
             udac_parts = (actor, loss, stepper)
     t_td3bc = median_time(lambda: td3bc_step(*td3bc, batch), args, device)  # re-measure: drift
@@ -237,7 +243,7 @@ def main(argv=None) -> None:
         print("\nbreakdown of one UDAC update (ms, median, each part run on its own):")
         for name, ms in parts.items():
             print(f"  {name:<42s} {ms:8.2f}")
-        full = 1000 / rates["UDAC default, guidance w=0"]
+        full = 1000 / rates["UDAC, guidance w=0"]
         print(f"  {'full UDACStepper.step':<42s} {full:8.2f}")
     latency = policy_latency(actor, args, device)
     print("\npolicy latency, deterministic (ms, median):")
