@@ -14,13 +14,15 @@ Usage::
     python benchmarks/pointmass_results.py --output runs/pointmass \\
         [--methods udac,udac-neutral,udac-noguidance,iql,cql,td3bc] [--seeds 0,1,2,3,4] \\
         [--steps 10000] [--lams 0,0.1,0.25,0.5,0.75,1.0] [--eval-episodes 100] \\
-        [--guidance-scale 1.0] [--eval-interval N] [--threads 1] [--dry-run] [--report-only] \\
-        [--train-args "--datasets-root DIR ..."]
+        [--guidance-scale 1.0] [--eval-interval N] [--threads 1] [--jobs 1] [--dry-run] \\
+        [--report-only] [--train-args "--datasets-root DIR ..."]
 
-``--dry-run`` prints the commands and runs nothing; ``--lams ""`` skips the lambda ablation. The UDAC rows are guided (``--guidance-scale``
-is passed to ``udac`` and ``udac-neutral``; ``udac-noguidance`` sets it to 0), and the lambda
-ablation trains ``udac`` at each lambda (the main ``udac`` runs are reused for the lambda they
-were trained with).
+``--dry-run`` prints the commands and runs nothing; ``--lams ""`` skips the lambda ablation.
+``--jobs N`` runs N child processes at a time (each with ``--threads`` torch threads; on two
+cores, ``--jobs 2 --threads 1``), each writing its output to ``train.log`` in its folder. The UDAC
+rows are guided (``--guidance-scale`` is passed to ``udac`` and ``udac-neutral``;
+``udac-noguidance`` sets it to 0), and the lambda ablation trains ``udac`` at each lambda (the main
+``udac`` runs are reused for the lambda they were trained with).
 """
 
 from __future__ import annotations
@@ -35,6 +37,7 @@ import sys
 import tempfile
 import time
 from collections.abc import Sequence
+from concurrent.futures import ThreadPoolExecutor, as_completed
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -42,7 +45,12 @@ from typing import Any
 import numpy as np
 
 from torchrl_udac.baselines import METHODS, canonical_method
-from torchrl_udac.evaluation import PAPER_RISKY_NAVIGATION, aggregate_metrics, results_table
+from torchrl_udac.evaluation import (
+    PAPER_RISKY_NAVIGATION,
+    aggregate_metrics,
+    format_metric,
+    results_table,
+)
 
 TASK = "RiskyPointMass"
 PAPER_COLUMNS = ["mean", "median", "cvar_0.1", "violations"]
@@ -167,8 +175,11 @@ def _atomic_write(path: Path, text: str) -> None:
         raise
 
 
-def execute(run: Run, *, in_process: bool) -> float:
-    """Runs one ``udac train``; returns its wall time (seconds), also stored beside its results."""
+def execute(run: Run, *, in_process: bool, log: Path | None = None) -> float:
+    """Runs one ``udac train``; returns its wall time (seconds), also stored beside its results.
+
+    ``log``: a file that receives the child process's output (default: this process's).
+    """
     run.output_dir.mkdir(parents=True, exist_ok=True)
     start = time.perf_counter()
     if in_process:
@@ -176,10 +187,16 @@ def execute(run: Run, *, in_process: bool) -> float:
 
         status = main(run.argv)
     else:
-        status = subprocess.run([sys.executable, "-m", "torchrl_udac.cli", *run.argv]).returncode
+        command = [sys.executable, "-m", "torchrl_udac.cli", *run.argv]
+        if log is None:
+            status = subprocess.run(command).returncode
+        else:
+            with open(log, "w", encoding="utf-8") as handle:
+                status = subprocess.run(command, stdout=handle, stderr=subprocess.STDOUT).returncode
     wall = time.perf_counter() - start
     if status != 0:
-        raise RuntimeError(f"`{run.command}` failed with exit status {status}.")
+        where = f"; its output is in {log}" if log is not None else ""
+        raise RuntimeError(f"`{run.command}` failed with exit status {status}{where}.")
     record = {"command": run.command, "wall_time_s": wall}
     _atomic_write(run.output_dir / "run.json", json.dumps(record, indent=1))
     return wall
@@ -263,7 +280,8 @@ def build_report(args: argparse.Namespace, runs: Sequence[Run], figure: Path) ->
         f"Measured here: seeds {', '.join(map(str, args.seeds))} where finished (the count of "
         f"each row is below the table), {args.steps} gradient steps of batch {config.get('batch_size', '?')}, "
         f"{args.eval_episodes} evaluation episodes of the final checkpoint per run, dataset "
-        f"`{first.get('dataset_id', '?')}`. Cells are mean (std) over seeds. Rows marked "
+        f"`{first.get('dataset_id', '?')}`. Cells are mean (std) over seeds (the value alone "
+        "for a row of one seed). Rows marked "
         '"(paper, quoted)" are copied from the UDAC paper (5 seeds, 100 episodes); every other '
         "row was measured by the commands below. UDAC and UDAC-neutral sample with classifier "
         f"guidance scale {args.guidance_scale:g}; UDAC-noguidance with 0. Violations are the "
@@ -298,7 +316,7 @@ def build_report(args: argparse.Namespace, runs: Sequence[Run], figure: Path) ->
         ]
         for lam, values in points.items():
             stat = aggregate_metrics([{"c": v} for v in values])["c"]
-            lines.append(f"| {lam:g} | {stat.mean:.1f} ({stat.std:.1f}) | {len(values)} |")
+            lines.append(f"| {lam:g} | {format_metric(stat)} | {len(values)} |")
         lines.append("")
     lines += ["## Runs", "", "| run | command | wall time (s) | updates/s |", "|---|---|---|---|"]
     for run in runs:
@@ -312,6 +330,39 @@ def build_report(args: argparse.Namespace, runs: Sequence[Run], figure: Path) ->
         rate_text = f"{rate:.2f}" if rate is not None else "-"
         lines.append(f"| {run.output_dir} | `{run.command}` | {wall_text} | {rate_text} |")
     return "\n".join(lines) + "\n"
+
+
+def run_grid(runs: Sequence[Run], *, jobs: int, force: bool, in_process: bool) -> None:
+    """Runs the unfinished runs, ``jobs`` at a time; a failed run does not stop the others, and
+    the grid raises after all have ended if any failed."""
+    todo = []
+    for index, run in enumerate(runs, 1):
+        if run.done and not force:
+            print(f"[{index}/{len(runs)}] kept {run.output_dir}", flush=True)
+        else:
+            todo.append((index, run))
+    if jobs == 1:
+        for index, run in todo:
+            print(f"[{index}/{len(runs)}] {run.command}", flush=True)
+            wall = execute(run, in_process=in_process)
+            print(f"[{index}/{len(runs)}] {wall:.1f} s", flush=True)
+        return
+    failures = []
+    with ThreadPoolExecutor(max_workers=jobs) as pool:
+        futures = {}
+        for index, run in todo:
+            log = run.output_dir / "train.log"
+            print(f"[{index}/{len(runs)}] {run.command} (output: {log})", flush=True)
+            futures[pool.submit(execute, run, in_process=False, log=log)] = (index, run)
+        for future in as_completed(futures):
+            index, run = futures[future]
+            try:
+                print(f"[{index}/{len(runs)}] {future.result():.1f} s {run.output_dir}", flush=True)
+            except RuntimeError as err:
+                print(f"[{index}/{len(runs)}] failed: {err}", flush=True)
+                failures.append(err)
+    if failures:
+        raise RuntimeError(f"{len(failures)} of {len(todo)} runs failed; see their train.log.")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -330,6 +381,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="steps between periodic evaluations and checkpoints (default: steps // 20)",
     )
     parser.add_argument("--threads", type=int, default=1, help="torch threads per run (0: leave)")
+    parser.add_argument("--jobs", type=int, default=1, help="runs at a time (child processes)")
     parser.add_argument("--train-args", default="", help="more `udac train` flags, one string")
     parser.add_argument("--doc", default=None, help="the report (default <output>/results.md)")
     parser.add_argument("--dry-run", action="store_true", help="print the commands only")
@@ -343,6 +395,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     if args.steps < 1 or args.eval_episodes < 1:
         raise SystemExit("--steps and --eval-episodes must be positive.")
+    if args.jobs < 1:
+        raise SystemExit(f"--jobs must be at least 1, got {args.jobs}.")
+    if args.jobs > 1 and args.in_process:
+        raise SystemExit("--jobs runs child processes; it cannot be combined with --in-process.")
     args.doc = args.doc or str(Path(args.output) / "results.md")
     runs = plan_runs(args)
     if args.dry_run:
@@ -351,13 +407,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"# {len(runs)} runs", file=sys.stderr)
         return 0
     if not args.report_only:
-        for index, run in enumerate(runs, 1):
-            if run.done and not args.force:
-                print(f"[{index}/{len(runs)}] kept {run.output_dir}", flush=True)
-                continue
-            print(f"[{index}/{len(runs)}] {run.command}", flush=True)
-            wall = execute(run, in_process=args.in_process)
-            print(f"[{index}/{len(runs)}] {wall:.1f} s", flush=True)
+        run_grid(runs, jobs=args.jobs, force=args.force, in_process=args.in_process)
     doc = Path(args.doc)
     text = build_report(args, runs, doc.with_name("lambda_cvar.png"))
     _atomic_write(doc, text)

@@ -61,6 +61,20 @@ def test_every_config_field_is_a_flag():
     )
     with pytest.raises(SystemExit):
         parser.parse_args(["train", "--label", "bogus"])
+    with pytest.raises(SystemExit):
+        parser.parse_args(["train", "--estimator", "bogus"])
+
+
+def test_estimator_flag_reaches_the_actor_loss():
+    from torchrl_udac.trainers import make_udac
+
+    args = build_parser().parse_args(["train", "--estimator", "weights"])
+    kwargs = TrainConfig(estimator=args.estimator, hidden=8, critic_hidden=8).model_kwargs()
+    assert kwargs["estimator"] == "weights"
+    _, _, loss = make_udac(4, 2, **kwargs)
+    assert loss.actor_objective.estimator == "weights"
+    _, _, loss = make_udac(4, 2, **TrainConfig(hidden=8, critic_hidden=8).model_kwargs())
+    assert loss.actor_objective.estimator == "sample"
 
 
 def test_collect_reuses_a_stored_dataset(datasets_root, capsys):

@@ -33,11 +33,12 @@ from torchrl_udac.flags import add_dataclass_flags, optional
 __all__ = ["DEFAULT_STEPS", "TrainConfig", "build_parser", "main"]
 
 #: Default gradient steps of ``udac train``. The prior work trains 10 000 steps of batch 256 on
-#: Risky PointMass. Measured here on the idle 2-core CPU, a default UDAC step (twin IQN critics of
-#: width 256 with 32 x 32 quantile pairs, a 5-step diffusion chain sampled twice, batch 256) runs at
-#: about 4.8 steps/s, and building the dataset (10 900 SAC steps) takes a few minutes, so 2 000
-#: steps keep building, training and evaluating within about 15 minutes. 10 000 steps take about
-#: 35 minutes of training here: pass ``--steps 10000`` for the prior work's budget.
+#: Risky PointMass. A default UDAC step (twin IQN critics of width 64 with 32 x 32 quantile pairs,
+#: a 5-step diffusion chain sampled twice, batch 256) runs at about 14 steps/s on the idle 2-core
+#: CPU (``benchmarks/update_throughput.py``) and at 4 to 7 steps/s on one thread beside other
+#: runs; building the dataset (10 900 SAC steps) takes a few minutes. 2 000 steps keep building,
+#: training and evaluating within about 15 minutes on a shared machine; pass ``--steps 10000`` for
+#: the prior work's budget (25 to 40 minutes on one thread).
 DEFAULT_STEPS = 2000
 
 
@@ -84,7 +85,10 @@ class TrainConfig:
         clip_grad_norm: gradient norm clipping (``None``: none).
         gamma: discount.
         num_quantiles: quantile levels of the critic loss (``N = K``).
-        num_tau_samples: levels sampled for the distorted actor objective.
+        num_tau_samples: levels of the distorted actor objective.
+        estimator: how the actor estimates the distorted expectation: ``sample`` (levels
+            ``g(u)`` for uniform ``u``) or ``weights`` (a fixed grid weighted by the
+            distortion's density); see :class:`~torchrl_udac.objectives.DistortedActorLoss`.
         normalize_observations: normalise observations with the dataset's statistics.
         reward_scale: factor applied to the dataset's rewards.
         eval_episodes: episodes of the final evaluation.
@@ -135,6 +139,7 @@ class TrainConfig:
     gamma: float = 0.99
     num_quantiles: int = 32
     num_tau_samples: int = 8
+    estimator: str = "sample"
     normalize_observations: bool = False
     reward_scale: float = 1.0
     eval_episodes: int = 100
@@ -195,6 +200,7 @@ class TrainConfig:
             "distortion": self.distortion,
             "distortion_params": params,
             "num_tau_samples": self.num_tau_samples,
+            "estimator": self.estimator,
             "num_quantiles": self.num_quantiles,
             "num_target_quantiles": self.num_quantiles,
             "gamma": self.gamma,
@@ -205,21 +211,22 @@ class TrainConfig:
 # ---------------------------------------------------------------------------------- parsing
 _LABELS = ("top_return", "no_risk", "none")
 _LOGGERS = ("csv", "tensorboard", "wandb")
+_ESTIMATORS = ("sample", "weights")
 
 
 def _add_config_flags(parser: argparse.ArgumentParser) -> None:
     add_dataclass_flags(
         parser,
         TrainConfig,
-        choices={"label": _LABELS, "logger": _LOGGERS},
+        choices={"label": _LABELS, "logger": _LOGGERS, "estimator": _ESTIMATORS},
         help={
             "method": (
                 "(udac, udac-neutral, udac-noguidance, iql, cql or td3bc; case-insensitive, "
                 "table names such as UDAC or TD3+BC are accepted)"
             ),
             "steps": (
-                "(fewer than the prior work's 10 000: at about 4.8 steps/s on a 2-core CPU "
-                "this keeps the job, dataset build included, within about 15 minutes)"
+                "(fewer than the prior work's 10 000: this keeps the job, dataset build "
+                "included, within about 15 minutes on a shared 2-core CPU)"
             ),
         },
     )

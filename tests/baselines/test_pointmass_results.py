@@ -90,3 +90,29 @@ def test_tiny_grid_writes_the_report(harness, datasets_root, tmp_path, capsys): 
     # A second call keeps the finished runs and only rewrites the report.
     assert harness.main(argv) == 0
     assert capsys.readouterr().out.count("kept ") == 3
+
+
+def test_jobs_run_child_processes_with_their_own_logs(harness, datasets_root, tmp_path, capsys):  # noqa: F811
+    extra = without(TINY, "--steps", "--eval-episodes") + ["--datasets-root", datasets_root]
+    out = tmp_path / "grid"
+    argv = ["--output", str(out), "--methods", "td3bc", "--seeds", "0,1", "--steps", "2",
+            "--eval-episodes", "2", "--lams", "", "--jobs", "2",
+            "--train-args", shlex.join([*extra, "--no-plots"])]  # fmt: skip
+    assert harness.main(argv) == 0
+    assert capsys.readouterr().out.count("(output: ") == 2
+    for seed in (0, 1):
+        folder = out / "td3bc" / f"seed{seed}"
+        assert json.loads((folder / "results.json").read_text())["steps"] == 2
+        assert "CVaR_0.1" in (folder / "train.log").read_text()  # the child's printed table
+    # A failing run is reported with its log once every run has ended; finished runs are kept.
+    bad = [*argv[: argv.index("--seeds")], "--seeds", "0,2", *argv[argv.index("--steps") :]]
+    bad[bad.index("--train-args") + 1] += " --label bogus"
+    with pytest.raises(RuntimeError, match="1 of 1 runs failed"):
+        harness.main(bad)
+    printed = capsys.readouterr().out
+    assert "kept " in printed and "train.log" in printed
+    assert "invalid choice" in (out / "td3bc" / "seed2" / "train.log").read_text()
+    with pytest.raises(SystemExit, match="--jobs"):
+        harness.main([*argv, "--in-process"])
+    with pytest.raises(SystemExit, match="--jobs"):
+        harness.main([*argv[:-4], "--jobs", "0"])

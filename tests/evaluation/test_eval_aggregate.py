@@ -11,6 +11,7 @@ from torchrl_udac.evaluation import (
     PAPER_RISKY_NAVIGATION,
     aggregate_metrics,
     format_mean_std,
+    format_metric,
     mean_std,
     results_table,
 )
@@ -60,13 +61,20 @@ def test_format_mean_std():
     assert format_mean_std(0.123, 0.0456, decimals=2) == "0.12 (0.05)"
 
 
+def test_format_metric_shows_no_spread_for_one_seed():
+    assert format_metric(mean_std([-5.0, -7.0])) == "-6.0 (1.4)"
+    assert format_metric(mean_std([-6.14])) == "-6.1"
+    assert format_metric(mean_std([-0.04])) == "0.0"
+    assert format_metric(mean_std([3.0]), decimals=0) == "3"
+
+
 def test_markdown_table_exact():
     table = results_table(ROWS)
     assert table.to_markdown() == (
         "| Method | Mean | Median | CVaR_0.1 | Violations | Duration |\n"
         "|---|---|---|---|---|---|\n"
         "| UDAC | -6.0 (1.0) | -4.5 (0.5) | -14.0 (2.0) | 0.0 (0.0) | 60.0 (10.0) |\n"
-        "| CODAC | -6.1 (0.0) | -4.9 (0.0) | -14.7 (0.0) | 3.0 (0.0) | 41.0 (0.0) |\n"
+        "| CODAC | -6.1 | -4.9 | -14.7 | 3.0 | 41.0 |\n"
     )
 
 
@@ -82,7 +90,7 @@ def test_csv_table_exact_with_paper_rows_and_decimals():
         "Method,Mean,CVaR_0.1,Violations",
         "UDAC,-6.0 (1.0),-14.0 (2.0),0 (0)",
         "UDAC (paper),-5.8 (1.4),-12.4 (2.0),0 (0)",
-        "CODAC,-6.1 (0.0),-14.7 (0.0),3 (0)",
+        "CODAC,-6.1,-14.7,3",
         "CODAC (paper),-6.1 (1.8),-14.7 (2.4),0 (0)",
     ]
     # The quoted methods without a measured row follow, in the paper's order.

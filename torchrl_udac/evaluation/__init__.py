@@ -19,6 +19,7 @@ from torchrl_udac.evaluation.aggregate import (
     ResultsTable,
     aggregate_metrics,
     format_mean_std,
+    format_metric,
     mean_std,
     results_table,
 )
@@ -50,6 +51,7 @@ __all__ = [
     "episode_quotas",
     "evaluate_policy",
     "format_mean_std",
+    "format_metric",
     "mean_std",
     "num_tail_episodes",
     "plot_learning_curves",

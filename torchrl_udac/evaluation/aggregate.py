@@ -1,9 +1,10 @@
 """Aggregation of evaluation metrics over seeds, and result tables in the paper's layout.
 
 Over seeds, every metric is reported as ``mean (std)``, the std being the *sample* standard
-deviation (``ddof=1``) as in the papers; with a single seed the std is reported as ``0``
-(the population std of one value). :func:`results_table` renders one row per method and one
-column per metric, as Markdown or CSV, cells like ``-5.8 (1.2)``, optionally with the paper's
+deviation (``ddof=1``) as in the papers; a single seed has no spread, so :func:`mean_std` gives
+it a std of ``0`` and a table cell shows its value alone. :func:`results_table` renders one row
+per method and one column per metric, as Markdown or CSV, cells like ``-5.8 (1.2)`` (``-6.1``
+for one seed), optionally with the paper's
 quoted numbers as extra rows labelled ``"<method> (paper)"``.
 """
 
@@ -27,6 +28,7 @@ __all__ = [
     "ResultsTable",
     "aggregate_metrics",
     "format_mean_std",
+    "format_metric",
     "mean_std",
     "results_table",
 ]
@@ -114,6 +116,19 @@ def format_mean_std(mean: float, std: float, decimals: int = 1) -> str:
     return f"{_format_number(mean, decimals)} ({_format_number(std, decimals)})"
 
 
+def format_metric(value: MeanStd, decimals: int = 1) -> str:
+    """Formats an aggregated metric as a table cell: ``mean (std)`` over several seeds, the value
+    alone for one seed (it has no spread).
+
+    Examples:
+        >>> format_metric(mean_std([-5.0, -7.0])), format_metric(mean_std([-6.1]))
+        ('-6.0 (1.4)', '-6.1')
+    """
+    if value.n == 1:
+        return _format_number(value.mean, decimals)
+    return format_mean_std(value.mean, value.std, decimals)
+
+
 @dataclass(frozen=True)
 class ResultsTable:
     """A rendered results table: a header and rows of cell strings.
@@ -176,7 +191,8 @@ def results_table(
     paper_label: str = "{method} (paper)",
     missing: str = "-",
 ) -> ResultsTable:
-    """Builds a results table: one row per method, ``mean (std)`` over seeds in each cell.
+    """Builds a results table: one row per method, ``mean (std)`` over seeds in each cell
+    (the value alone for a method with one seed).
 
     Args:
         rows: ``{method: [metrics of seed 0, metrics of seed 1, ...]}``, each metrics dict as
@@ -229,9 +245,7 @@ def results_table(
     for method, runs in rows.items():
         aggregated = aggregate_metrics(runs)
         cells = [
-            format_mean_std(aggregated[key].mean, aggregated[key].std, digits(key))
-            if key in aggregated
-            else missing
+            format_metric(aggregated[key], digits(key)) if key in aggregated else missing
             for key in keys
         ]
         table.append((str(method), *cells))

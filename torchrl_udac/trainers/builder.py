@@ -37,6 +37,7 @@ def make_udac(
     distortion: str = "cvar",
     distortion_params: dict | None = None,
     num_tau_samples: int = 8,
+    estimator: str = "sample",
     num_quantiles: int = 32,
     num_target_quantiles: int = 32,
     gamma: float = 0.99,
@@ -78,7 +79,7 @@ def make_udac(
         distortion: distortion risk measure of the actor (``"cvar"``, ``"wang"``, ``"cpw"``,
             ``"pow"``, ``"neutral"``). Defaults to ``"cvar"``.
         distortion_params: its parameters; defaults to ``{"alpha": 0.1}`` for CVaR.
-        num_tau_samples, critic_reduction, behavior_grad: see
+        num_tau_samples, estimator, critic_reduction, behavior_grad: see
             :class:`~torchrl_udac.objectives.DistortedActorLoss`.
         num_quantiles, num_target_quantiles, gamma: see
             :class:`~torchrl_udac.objectives.QuantileCriticLoss`.
@@ -141,6 +142,7 @@ def make_udac(
         distortion=distortion,
         distortion_params=distortion_params,
         num_tau_samples=num_tau_samples,
+        estimator=estimator,
         critic_reduction=critic_reduction,
         behavior_grad=behavior_grad,
         num_quantiles=num_quantiles,
