@@ -7,7 +7,9 @@ it stopped. Then the script writes a Markdown report (default ``<output>/results
 of ``docs/results.md``): the table of the paper (mean / median / CVaR_0.1 / violations over
 ``--eval-episodes`` episodes, mean (std) over seeds), the measured rows beside the rows quoted
 from the paper, the exact command and wall time of every run, and the lambda figure (CVaR_0.1 of
-UDAC against lambda, a PNG beside the report).
+UDAC against lambda, a PNG beside the report). The report ends with the line :data:`HAND_WRITTEN`;
+whatever follows that line in an existing report (an analysis written by hand) is kept when the
+report is regenerated.
 
 Usage::
 
@@ -56,6 +58,8 @@ TASK = "RiskyPointMass"
 PAPER_COLUMNS = ["mean", "median", "cvar_0.1", "violations"]
 COLUMNS = [*PAPER_COLUMNS, "duration"]
 DEFAULT_LAM = 0.25  # ``udac train --lam`` default
+#: The last generated line of the report; what follows it is kept on regeneration.
+HAND_WRITTEN = "<!-- Generated above by benchmarks/pointmass_results.py; written by hand below. -->"
 
 
 @dataclass
@@ -365,6 +369,15 @@ def run_grid(runs: Sequence[Run], *, jobs: int, force: bool, in_process: bool) -
         raise RuntimeError(f"{len(failures)} of {len(todo)} runs failed; see their train.log.")
 
 
+def hand_written_part(doc: Path) -> str:
+    """What follows :data:`HAND_WRITTEN` in an existing report (``""`` if none)."""
+    if not doc.is_file():
+        return ""
+    text = doc.read_text(encoding="utf-8")
+    marker = text.find(HAND_WRITTEN + "\n")
+    return "" if marker < 0 else text[marker + len(HAND_WRITTEN) + 1 :]
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--output", default="runs/pointmass", help="root of the run folders")
@@ -410,7 +423,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         run_grid(runs, jobs=args.jobs, force=args.force, in_process=args.in_process)
     doc = Path(args.doc)
     text = build_report(args, runs, doc.with_name("lambda_cvar.png"))
-    _atomic_write(doc, text)
+    _atomic_write(doc, text + HAND_WRITTEN + "\n" + hand_written_part(doc))
     print(text, end="")
     return 0
 

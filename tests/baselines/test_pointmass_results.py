@@ -87,12 +87,18 @@ def test_tiny_grid_writes_the_report(harness, datasets_root, tmp_path, capsys): 
     assert harness.main([*argv[: argv.index("--lams")], "--lams", "", "--dry-run"]) == 0
     assert "--lam " not in capsys.readouterr().out
 
-    # A second call keeps the finished runs and only rewrites the report.
+    # A second call keeps the finished runs and only rewrites the report, keeping what was
+    # written by hand after its last generated line.
+    assert report.endswith(harness.HAND_WRITTEN + "\n")
+    (out / "results.md").write_text(report + "## Notes\n\nBy hand.\n")
     assert harness.main(argv) == 0
     assert capsys.readouterr().out.count("kept ") == 3
+    again = (out / "results.md").read_text()
+    assert again.endswith(harness.HAND_WRITTEN + "\n## Notes\n\nBy hand.\n")
+    assert again.count(harness.HAND_WRITTEN) == 1 and again.count("| UDAC | ") == 1
 
 
-def test_jobs_run_child_processes_with_their_own_logs(harness, datasets_root, tmp_path, capsys):  # noqa: F811
+def test_jobs_run_children_with_logs(harness, datasets_root, tmp_path, capsys):  # noqa: F811
     extra = without(TINY, "--steps", "--eval-episodes") + ["--datasets-root", datasets_root]
     out = tmp_path / "grid"
     argv = ["--output", str(out), "--methods", "td3bc", "--seeds", "0,1", "--steps", "2",
