@@ -351,13 +351,15 @@ def run_grid(runs: Sequence[Run], *, jobs: int, force: bool, in_process: bool) -
             wall = execute(run, in_process=in_process)
             print(f"[{index}/{len(runs)}] {wall:.1f} s", flush=True)
         return
+
+    def start(index: int, run: Run) -> float:
+        log = run.output_dir / "train.log"
+        print(f"[{index}/{len(runs)}] {run.command} (output: {log})", flush=True)
+        return execute(run, in_process=False, log=log)
+
     failures = []
     with ThreadPoolExecutor(max_workers=jobs) as pool:
-        futures = {}
-        for index, run in todo:
-            log = run.output_dir / "train.log"
-            print(f"[{index}/{len(runs)}] {run.command} (output: {log})", flush=True)
-            futures[pool.submit(execute, run, in_process=False, log=log)] = (index, run)
+        futures = {pool.submit(start, index, run): (index, run) for index, run in todo}
         for future in as_completed(futures):
             index, run = futures[future]
             try:
