@@ -23,7 +23,7 @@ Usage::
 ``--jobs N`` runs N child processes at a time (each with ``--threads`` torch threads; on two
 cores, ``--jobs 2 --threads 1``), each writing its output to ``train.log`` in its folder. The UDAC
 rows are guided (``--guidance-scale`` is passed to ``udac`` and ``udac-neutral``;
-``udac-noguidance`` sets it to 0), and the lambda ablation trains ``udac`` at each lambda (the main
+``udac-noguidance`` samples with scale 0 whatever the flag), and the lambda ablation trains ``udac`` at each lambda (the main
 ``udac`` runs are reused for the lambda they were trained with).
 """
 
@@ -147,7 +147,7 @@ def plan_runs(args: argparse.Namespace) -> list[Run]:
         for seed in args.seeds:
             folder = out / method / f"seed{seed}"
             argv = ["train", "--method", method, "--seed", str(seed)]
-            if udac:
+            if udac and method != "udac-noguidance":  # that variant samples without guidance
                 argv += ["--guidance-scale", f"{args.guidance_scale:g}"]
             argv += [*common, "--output-dir", str(folder)]
             runs.append(Run("main", method, seed, DEFAULT_LAM if udac else None, folder, argv))
@@ -328,11 +328,12 @@ def build_report(args: argparse.Namespace, runs: Sequence[Run], figure: Path) ->
         if summary is None:
             lines.append(f"| {run.output_dir} | `{run.command}` | not run | - |")
             continue
+        command = summary["run"].get("command", run.command)  # the command that ran
         wall = summary["run"].get("wall_time_s")
         wall_text = f"{wall:.1f}" if wall is not None else "-"
         rate = summary.get("updates_per_second")
         rate_text = f"{rate:.2f}" if rate is not None else "-"
-        lines.append(f"| {run.output_dir} | `{run.command}` | {wall_text} | {rate_text} |")
+        lines.append(f"| {run.output_dir} | `{command}` | {wall_text} | {rate_text} |")
     return "\n".join(lines) + "\n"
 
 

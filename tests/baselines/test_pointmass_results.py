@@ -41,6 +41,11 @@ def without(argv: list[str], *flags: str) -> list[str]:
 
 
 def test_dry_run_prints_the_grid(harness, tmp_path, capsys):
+    argv = ["--output", str(tmp_path / "grid"), "--methods", "udac-noguidance", "--seeds", "0",
+            "--lams", "", "--dry-run"]  # fmt: skip
+    assert harness.main(argv) == 0
+    (command,) = capsys.readouterr().out.splitlines()
+    assert "--method udac-noguidance" in command and "--guidance-scale" not in command
     argv = ["--output", str(tmp_path / "grid"), "--methods", "udac,IQL,td3bc", "--seeds", "0,1",
             "--steps", "7", "--lams", "0,0.25,1", "--dry-run"]  # fmt: skip
     assert harness.main(argv) == 0
