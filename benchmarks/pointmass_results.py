@@ -215,32 +215,38 @@ def _load(run: Run) -> dict[str, Any]:
 
 def _lambda_points(
     runs: Sequence[Run], summaries: dict[Path, dict], lams: Sequence[float]
-) -> dict[float, list[float]]:
-    """``{lambda: [CVaR_0.1 of each finished UDAC run at that lambda]}``, lambdas of ``lams``."""
-    points: dict[float, list[float]] = {}
+) -> dict[float, dict[int, float]]:
+    """``{lambda: {seed: CVaR_0.1}}`` of the finished UDAC runs at the lambdas of ``lams``."""
+    points: dict[float, dict[int, float]] = {}
     for run in runs:
         if run.method != "udac" or run.lam is None or run.output_dir not in summaries:
             continue
         if any(math.isclose(run.lam, lam) for lam in lams):
             cvar = summaries[run.output_dir]["metrics"]["cvar_0.1"]
-            points.setdefault(run.lam, []).append(cvar)
-    return dict(sorted(points.items()))
+            points.setdefault(run.lam, {})[run.seed] = cvar
+    return {lam: dict(sorted(by_seed.items())) for lam, by_seed in sorted(points.items())}
 
 
-def plot_lambda(points: dict[float, list[float]], path: Path) -> None:
-    """CVaR_0.1 (mean and std over seeds) against lambda, saved atomically as a PNG."""
+def plot_lambda(points: dict[float, dict[int, float]], path: Path) -> None:
+    """CVaR_0.1 against lambda (mean and std over seeds, and each run as a dot), saved
+    atomically as a PNG."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     lams = np.array(list(points))
-    stats = [aggregate_metrics([{"cvar": v} for v in values])["cvar"] for values in points.values()]
+    stats = [
+        aggregate_metrics([{"cvar": v} for v in by_seed.values()])["cvar"]
+        for by_seed in points.values()
+    ]
     mean = np.array([s.mean for s in stats])
     std = np.array([s.std for s in stats])
     fig, ax = plt.subplots(figsize=(5, 3.5))
-    ax.plot(lams, mean, marker="o", label="UDAC (measured)")
+    ax.plot(lams, mean, marker="o", label="UDAC (measured): mean and std")
     ax.fill_between(lams, mean - std, mean + std, alpha=0.25)
+    dots = [(lam, v) for lam, by_seed in points.items() for v in by_seed.values()]
+    ax.scatter(*zip(*dots), s=12, color="black", alpha=0.6, label="one run (seed)")
     quoted = PAPER_RISKY_NAVIGATION[TASK]["UDAC"]["cvar_0.1"][0]
     ax.axhline(quoted, color="gray", linestyle="--", label="UDAC, paper (quoted)")
     ax.set_xlabel("lambda")
@@ -315,12 +321,13 @@ def build_report(args: argparse.Namespace, runs: Sequence[Run], figure: Path) ->
             "",
             f"![CVaR_0.1 against lambda]({os.path.relpath(figure, Path(args.doc).parent)})",
             "",
-            "| lambda | CVaR_0.1 | runs |",
-            "|---|---|---|",
+            "| lambda | CVaR_0.1 | runs | each seed |",
+            "|---|---|---|---|",
         ]
-        for lam, values in points.items():
-            stat = aggregate_metrics([{"c": v} for v in values])["c"]
-            lines.append(f"| {lam:g} | {format_metric(stat)} | {len(values)} |")
+        for lam, by_seed in points.items():
+            stat = aggregate_metrics([{"c": v} for v in by_seed.values()])["c"]
+            each = ", ".join(f"{seed}: {value:.1f}" for seed, value in by_seed.items())
+            lines.append(f"| {lam:g} | {format_metric(stat)} | {len(by_seed)} | {each} |")
         lines.append("")
     lines += ["## Runs", "", "| run | command | wall time (s) | updates/s |", "|---|---|---|---|"]
     for run in runs:
