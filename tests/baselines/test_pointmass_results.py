@@ -86,6 +86,8 @@ def test_tiny_grid_writes_the_report(harness, datasets_root, tmp_path, capsys): 
     assert report.count("`udac train --method") == 3  # the command of every run
     assert "Seeds per measured row: TD3+BC 1 (0); UDAC 1 (0)." in report
     assert "| 1 | " in report and "| 0.25 | " in report  # the lambda table
+    lam1_row = next(r for r in rows if r.startswith("| 1 | "))
+    assert lam1_row.endswith(f"| 1 | 0: {lam1['metrics']['cvar_0.1']:.1f} |")  # runs, each seed
     assert (out / "lambda_cvar.png").stat().st_size > 0
 
     # An empty --lams plans no lambda ablation.
