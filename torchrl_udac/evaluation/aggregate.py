@@ -4,8 +4,8 @@ Over seeds, every metric is reported as ``mean (std)``, the std being the *sampl
 deviation (``ddof=1``) as in the papers; a single seed has no spread, so :func:`mean_std` gives
 it a std of ``0`` and a table cell shows its value alone. :func:`results_table` renders one row
 per method and one column per metric, as Markdown or CSV, cells like ``-5.8 (1.2)`` (``-6.1``
-for one seed), optionally with the paper's
-quoted numbers as extra rows labelled ``"<method> (paper)"``.
+for one seed), optionally with the paper's quoted numbers as extra rows labelled
+``"<method> (paper)"``.
 """
 
 from __future__ import annotations
