@@ -36,7 +36,6 @@ import os
 import shlex
 import subprocess
 import sys
-import tempfile
 import time
 from collections.abc import Sequence
 from concurrent.futures import ThreadPoolExecutor, as_completed
@@ -53,6 +52,7 @@ from torchrl_udac.evaluation import (
     format_metric,
     results_table,
 )
+from torchrl_udac.evaluation._io import atomic_save_figure, atomic_write_text
 
 TASK = "RiskyPointMass"
 PAPER_COLUMNS = ["mean", "median", "cvar_0.1", "violations"]
@@ -169,14 +169,7 @@ def plan_runs(args: argparse.Namespace) -> list[Run]:
 
 def _atomic_write(path: Path, text: str) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as handle:
-            handle.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    atomic_write_text(path, text)
 
 
 def execute(run: Run, *, in_process: bool, log: Path | None = None) -> float:
@@ -255,14 +248,8 @@ def plot_lambda(points: dict[float, dict[int, float]], path: Path) -> None:
     ax.legend()
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".png", dir=path.parent)
-    os.close(fd)
     try:
-        fig.savefig(tmp, format="png", dpi=120)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+        atomic_save_figure(fig, path, dpi=120)
     finally:
         plt.close(fig)
 
