@@ -45,6 +45,7 @@ from typing import Any
 
 import numpy as np
 
+from torchrl_udac._atomic import atomic_save_figure, atomic_write_text
 from torchrl_udac.baselines import METHODS, canonical_method
 from torchrl_udac.evaluation import (
     PAPER_RISKY_NAVIGATION,
@@ -52,7 +53,6 @@ from torchrl_udac.evaluation import (
     format_metric,
     results_table,
 )
-from torchrl_udac.evaluation._io import atomic_save_figure, atomic_write_text
 
 TASK = "RiskyPointMass"
 PAPER_COLUMNS = ["mean", "median", "cvar_0.1", "violations"]
@@ -167,11 +167,6 @@ def plan_runs(args: argparse.Namespace) -> list[Run]:
     return runs
 
 
-def _atomic_write(path: Path, text: str) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    atomic_write_text(path, text)
-
-
 def execute(run: Run, *, in_process: bool, log: Path | None = None) -> float:
     """Runs one ``udac train``; returns its wall time (seconds), also stored beside its results.
 
@@ -195,7 +190,7 @@ def execute(run: Run, *, in_process: bool, log: Path | None = None) -> float:
         where = f"; its output is in {log}" if log is not None else ""
         raise RuntimeError(f"`{run.command}` failed with exit status {status}{where}.")
     record = {"command": run.command, "wall_time_s": wall}
-    _atomic_write(run.output_dir / "run.json", json.dumps(record, indent=1))
+    atomic_write_text(run.output_dir / "run.json", json.dumps(record, indent=1), parents=True)
     return wall
 
 
@@ -420,7 +415,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         run_grid(runs, jobs=args.jobs, force=args.force, in_process=args.in_process)
     doc = Path(args.doc)
     text = build_report(args, runs, doc.with_name("lambda_cvar.png"))
-    _atomic_write(doc, text + HAND_WRITTEN + "\n" + hand_written_part(doc))
+    atomic_write_text(doc, text + HAND_WRITTEN + "\n" + hand_written_part(doc), parents=True)
     print(text, end="")
     return 0
 

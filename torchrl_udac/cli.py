@@ -18,7 +18,6 @@ import argparse
 import csv
 import io
 import json
-import os
 import sys
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, fields
@@ -28,6 +27,7 @@ from typing import Any
 
 import torch
 
+from torchrl_udac._atomic import atomic_write_text
 from torchrl_udac.flags import add_dataclass_flags, optional
 
 __all__ = ["DEFAULT_STEPS", "TrainConfig", "build_parser", "main"]
@@ -302,13 +302,6 @@ def _label_fn(config: TrainConfig):
     return None
 
 
-def _atomic_text(path: Path, text: str) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
-
-
 def _write_csv(path: Path, records: Sequence[dict[str, Any]]) -> None:
     if not records:
         return
@@ -317,7 +310,7 @@ def _write_csv(path: Path, records: Sequence[dict[str, Any]]) -> None:
     writer = csv.DictWriter(buffer, fieldnames=keys)
     writer.writeheader()
     writer.writerows(records)
-    _atomic_text(path, buffer.getvalue())
+    atomic_write_text(path, buffer.getvalue(), parents=True)
 
 
 def _dataset_level(name: str) -> str:
@@ -401,7 +394,7 @@ def _finish(
         **extra,
     }
     output_dir.mkdir(parents=True, exist_ok=True)
-    _atomic_text(output_dir / "results.json", json.dumps(summary, indent=1))
+    atomic_write_text(output_dir / "results.json", json.dumps(summary, indent=1))
     table.write(output_dir / "results.md")
     if plots:
         from torchrl_udac.envs import NAVIGATION_TASKS
@@ -466,7 +459,7 @@ def _train(config: TrainConfig) -> dict[str, Any]:
     baseline = is_baseline(method)
     output_dir = Path(config.output_dir)
     output_dir.mkdir(parents=True, exist_ok=True)
-    _atomic_text(output_dir / "config.json", json.dumps(asdict(config), indent=1))
+    atomic_write_text(output_dir / "config.json", json.dumps(asdict(config), indent=1))
     dataset_id = config.dataset_id or build_dataset(
         config.recipe,
         seed=config.dataset_seed,

@@ -10,13 +10,14 @@ evaluation see the same inputs.
 from __future__ import annotations
 
 import os
-import uuid
 from collections.abc import Sequence
 from pathlib import Path
 
 import torch
 from tensordict import NestedKey, TensorDict, TensorDictBase
 from torchrl.envs import ObservationNorm
+
+from torchrl_udac._atomic import atomic_torch_save
 
 __all__ = [
     "OBSERVATION_KEYS",
@@ -161,15 +162,7 @@ def observation_norm_transform(
 
 def save_observation_stats(stats: TensorDictBase, path: str | os.PathLike) -> Path:
     """Save ``stats`` (``loc``, ``scale``) with ``torch.save``, atomically."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{uuid.uuid4().hex}.tmp")
-    try:
-        torch.save({"loc": stats["loc"].clone(), "scale": stats["scale"].clone()}, tmp)
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
-    return path
+    return atomic_torch_save({"loc": stats["loc"].clone(), "scale": stats["scale"].clone()}, path)
 
 
 def load_observation_stats(path: str | os.PathLike) -> TensorDict:

@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import os
 import time
-import uuid
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -29,6 +28,8 @@ from torchrl.data.replay_buffers.samplers import RandomSampler
 from torchrl.envs import EnvBase, ExplorationType, set_exploration_type
 from torchrl.modules import MLP, NormalParamExtractor, ProbabilisticActor, TanhNormal, ValueOperator
 from torchrl.objectives import SACLoss, SoftUpdate
+
+from torchrl_udac._atomic import atomic_torch_save
 
 __all__ = [
     "CheckpointInfo",
@@ -206,17 +207,6 @@ def make_sac_critic(
     return ValueOperator(net, in_keys=["observation", "action"])
 
 
-def _atomic_torch_save(obj: Any, path: Path) -> Path:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{uuid.uuid4().hex}.tmp")
-    try:
-        torch.save(obj, tmp)
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
-    return path
-
-
 def save_sac_checkpoint(
     path: str | os.PathLike,
     actor: ProbabilisticActor,
@@ -237,7 +227,7 @@ def save_sac_checkpoint(
         "hidden_sizes": [int(h) for h in hidden_sizes],
         "extra": dict(extra or {}),
     }
-    return _atomic_torch_save(payload, Path(path))
+    return atomic_torch_save(payload, path)
 
 
 def load_sac_actor(path: str | os.PathLike, *, device: str | torch.device = "cpu"):

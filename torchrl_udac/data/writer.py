@@ -26,6 +26,7 @@ import numpy as np
 from minari.data_collector.episode_buffer import EpisodeBuffer
 from minari.dataset.minari_storage import MinariStorage
 
+from torchrl_udac._atomic import atomic_write_text
 from torchrl_udac.data.episodes import Episode, episode_returns
 from torchrl_udac.data.store import dataset_exists, dataset_path, datasets_root
 
@@ -163,10 +164,7 @@ def _ensure_namespaces(dataset_id: str, staging: Path, root: Path) -> None:
             continue
         source = staging / rel / _NAMESPACE_FILE
         content = source.read_text() if source.exists() else "{}"
-        target.parent.mkdir(parents=True, exist_ok=True)
-        tmp = target.with_name(f".{target.name}.{uuid.uuid4().hex}.tmp")
-        tmp.write_text(content)
-        os.replace(tmp, target)
+        atomic_write_text(target, content, parents=True)
 
 
 def _env_spec(env_id: str | None) -> gym.envs.registration.EnvSpec | None:

@@ -20,7 +20,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from torchrl_udac.evaluation._io import atomic_write_text
+from torchrl_udac._atomic import atomic_write_text
 
 __all__ = [
     "DEFAULT_COLUMNS",

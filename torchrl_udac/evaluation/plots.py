@@ -17,7 +17,7 @@ import numpy as np
 import torch
 from tensordict import TensorDictBase
 
-from torchrl_udac.evaluation._io import atomic_save_figure
+from torchrl_udac._atomic import atomic_save_figure
 from torchrl_udac.evaluation.metrics import ArrayLike, cvar, num_tail_episodes
 from torchrl_udac.evaluation.rollout import EvaluationResult
 

@@ -1,0 +1,82 @@
+"""Atomic file writes: write to a temporary file beside the target, then rename over it.
+
+A reader (or a crash) never sees a half-written file: the target holds either its previous
+contents or the new ones. The new file gets the mode an ordinary ``open(path, "w")`` would
+give it (``0o666`` less the umask), not the private mode of :func:`tempfile.mkstemp`.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import tempfile
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import torch
+
+__all__ = ["atomic_save_figure", "atomic_torch_save", "atomic_write_text", "temporary_beside"]
+
+
+def _current_umask() -> int:
+    umask = os.umask(0)
+    os.umask(umask)
+    return umask
+
+
+@contextlib.contextmanager
+def temporary_beside(
+    path: str | os.PathLike, suffix: str = ".tmp", *, parents: bool = False
+) -> Iterator[str]:
+    """Yields a temporary path in the target's folder; renames it onto ``path`` on success.
+
+    On any exception the temporary file is removed and ``path`` is left as it was.
+    ``parents``: create the target's folder if it is missing (otherwise that is an error).
+    """
+    target = os.path.abspath(os.fspath(path))
+    folder = os.path.dirname(target)
+    if parents:
+        os.makedirs(folder, exist_ok=True)
+    elif not os.path.isdir(folder):
+        raise FileNotFoundError(f"cannot write {target}: the folder {folder} does not exist.")
+    handle, temporary = tempfile.mkstemp(
+        prefix=f".{os.path.basename(target)}.", suffix=suffix, dir=folder
+    )
+    os.close(handle)
+    try:
+        os.chmod(temporary, 0o666 & ~_current_umask())
+        yield temporary
+        os.replace(temporary, target)
+    except BaseException:
+        with contextlib.suppress(FileNotFoundError):
+            os.remove(temporary)
+        raise
+
+
+def atomic_write_text(path: str | os.PathLike, text: str, *, parents: bool = False) -> Path:
+    """Writes ``text`` (UTF-8) to ``path`` atomically."""
+    with temporary_beside(path, ".tmp", parents=parents) as temporary:
+        with open(temporary, "w", encoding="utf-8", newline="") as file:
+            file.write(text)
+    return Path(path)
+
+
+def atomic_torch_save(obj: Any, path: str | os.PathLike) -> Path:
+    """``torch.save`` to a temporary file beside ``path`` (flushed to disk), then rename it.
+
+    The target's folder is created if missing.
+    """
+    with temporary_beside(path, ".tmp", parents=True) as temporary:
+        with open(temporary, "wb") as handle:
+            torch.save(obj, handle)
+            handle.flush()
+            os.fsync(handle.fileno())
+    return Path(path)
+
+
+def atomic_save_figure(figure: Any, path: str | os.PathLike, **savefig_kwargs: Any) -> Path:
+    """Saves a Matplotlib figure as PNG to ``path`` atomically."""
+    with temporary_beside(path, ".png") as temporary:
+        figure.savefig(temporary, format="png", **savefig_kwargs)
+    return Path(path)
