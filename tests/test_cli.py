@@ -63,18 +63,33 @@ def test_every_config_field_is_a_flag():
         parser.parse_args(["train", "--label", "bogus"])
     with pytest.raises(SystemExit):
         parser.parse_args(["train", "--estimator", "bogus"])
+    with pytest.raises(SystemExit):
+        parser.parse_args(["train", "--critic-reduction", "mean"])
 
 
-def test_estimator_flag_reaches_the_actor_loss():
+def test_actor_flags_reach_the_actor_loss():
+    from torchrl_udac import cli
+    from torchrl_udac.objectives import actor
     from torchrl_udac.trainers import make_udac
 
-    args = build_parser().parse_args(["train", "--estimator", "weights"])
-    kwargs = TrainConfig(estimator=args.estimator, hidden=8, critic_hidden=8).model_kwargs()
-    assert kwargs["estimator"] == "weights"
-    _, _, loss = make_udac(4, 2, **kwargs)
-    assert loss.actor_objective.estimator == "weights"
+    flags = ["train", "--estimator", "weights", "--critic-reduction", "first"]
+    args = build_parser().parse_args(flags)
+    config = TrainConfig(
+        estimator=args.estimator,
+        critic_reduction=args.critic_reduction,
+        hidden=8,
+        critic_hidden=8,
+    )
+    _, _, loss = make_udac(4, 2, **config.model_kwargs())
+    objective = loss.actor_objective
+    assert (objective.estimator, objective.critic_reduction) == ("weights", "first")
     _, _, loss = make_udac(4, 2, **TrainConfig(hidden=8, critic_hidden=8).model_kwargs())
-    assert loss.actor_objective.estimator == "sample"
+    objective = loss.actor_objective
+    assert (objective.estimator, objective.critic_reduction) == ("sample", "min")
+    assert (cli._ESTIMATORS, cli._CRITIC_REDUCTIONS) == (
+        actor._ESTIMATORS,
+        actor._CRITIC_REDUCTIONS,
+    )  # the parser offers what the loss accepts
 
 
 def test_collect_reuses_a_stored_dataset(datasets_root, capsys):

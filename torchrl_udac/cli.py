@@ -89,6 +89,8 @@ class TrainConfig:
         estimator: how the actor estimates the distorted expectation: ``sample`` (levels
             ``g(u)`` for uniform ``u``) or ``weights`` (a fixed grid weighted by the
             distortion's density); see :class:`~torchrl_udac.objectives.DistortedActorLoss`.
+        critic_reduction: how the actor combines the two critics' quantiles: ``min``
+            (elementwise minimum, the default) or ``first`` (the first critic only).
         normalize_observations: normalise observations with the dataset's statistics.
         reward_scale: factor applied to the dataset's rewards.
         eval_episodes: episodes of the final evaluation.
@@ -140,6 +142,7 @@ class TrainConfig:
     num_quantiles: int = 32
     num_tau_samples: int = 8
     estimator: str = "sample"
+    critic_reduction: str = "min"
     normalize_observations: bool = False
     reward_scale: float = 1.0
     eval_episodes: int = 100
@@ -201,6 +204,7 @@ class TrainConfig:
             "distortion_params": params,
             "num_tau_samples": self.num_tau_samples,
             "estimator": self.estimator,
+            "critic_reduction": self.critic_reduction,
             "num_quantiles": self.num_quantiles,
             "num_target_quantiles": self.num_quantiles,
             "gamma": self.gamma,
@@ -211,14 +215,20 @@ class TrainConfig:
 # ---------------------------------------------------------------------------------- parsing
 _LABELS = ("top_return", "no_risk", "none")
 _LOGGERS = ("csv", "tensorboard", "wandb")
-_ESTIMATORS = ("sample", "weights")
+_ESTIMATORS = ("sample", "weights")  # as DistortedActorLoss accepts them
+_CRITIC_REDUCTIONS = ("min", "first")
 
 
 def _add_config_flags(parser: argparse.ArgumentParser) -> None:
     add_dataclass_flags(
         parser,
         TrainConfig,
-        choices={"label": _LABELS, "logger": _LOGGERS, "estimator": _ESTIMATORS},
+        choices={
+            "label": _LABELS,
+            "logger": _LOGGERS,
+            "estimator": _ESTIMATORS,
+            "critic_reduction": _CRITIC_REDUCTIONS,
+        },
         help={
             "method": (
                 "(udac, udac-neutral, udac-noguidance, iql, cql or td3bc; case-insensitive, "
