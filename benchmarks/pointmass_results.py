@@ -19,7 +19,8 @@ Usage::
         [--guidance-scale 1.0] [--eval-interval N] [--threads 1] [--jobs 1] [--dry-run] \\
         [--report-only] [--train-args "--datasets-root DIR ..."]
 
-``--dry-run`` prints the commands and runs nothing; ``--lams ""`` skips the lambda ablation.
+``--dry-run`` prints the commands (``# kept`` for a finished run) and runs nothing;
+``--lams ""`` skips the lambda ablation.
 ``--jobs N`` runs N child processes at a time (each with ``--threads`` torch threads; on two
 cores, ``--jobs 2 --threads 1``), each writing its output to ``train.log`` in its folder. The UDAC
 rows are guided (``--guidance-scale`` is passed to ``udac`` and ``udac-neutral``;
@@ -408,7 +409,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     runs = plan_runs(args)
     if args.dry_run:
         for run in runs:
-            print(run.command)
+            print(f"# kept {run.output_dir}" if run.done and not args.force else run.command)
         print(f"# {len(runs)} runs", file=sys.stderr)
         return 0
     if not args.report_only:

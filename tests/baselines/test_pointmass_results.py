@@ -92,7 +92,11 @@ def test_tiny_grid_writes_the_report(harness, datasets_root, tmp_path, capsys): 
 
     # An empty --lams plans no lambda ablation.
     assert harness.main([*argv[: argv.index("--lams")], "--lams", "", "--dry-run"]) == 0
-    assert "--lam " not in capsys.readouterr().out
+    planned = capsys.readouterr().out.splitlines()
+    assert "--lam " not in "".join(planned)
+    assert all(line.startswith("# kept ") for line in planned)  # every run here has finished
+    assert harness.main([*argv[: argv.index("--lams")], "--lams", "", "--dry-run", "--force"]) == 0
+    assert all(line.startswith("udac train ") for line in capsys.readouterr().out.splitlines())
 
     # A second call keeps the finished runs and only rewrites the report, keeping what was
     # written by hand after its last generated line.
