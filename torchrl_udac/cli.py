@@ -18,6 +18,7 @@ import argparse
 import csv
 import io
 import json
+import os
 import sys
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, fields
@@ -30,7 +31,7 @@ import torch
 from torchrl_udac._atomic import atomic_write_text
 from torchrl_udac.flags import add_dataclass_flags, optional
 
-__all__ = ["DEFAULT_STEPS", "TrainConfig", "build_parser", "main"]
+__all__ = ["DEFAULT_STEPS", "TrainConfig", "build_parser", "load_trained", "main"]
 
 #: Default gradient steps of ``udac train``. The prior work trains 10 000 steps of batch 256 on
 #: Risky PointMass. A default UDAC step (twin IQN critics of width 64 with 32 x 32 quantile pairs,
@@ -593,16 +594,25 @@ def _train(config: TrainConfig) -> dict[str, Any]:
     )
 
 
-def _evaluate(args: argparse.Namespace) -> dict[str, Any]:
-    from tensordict import TensorDict
+def load_trained(
+    path: str | os.PathLike,
+    *,
+    device: str | torch.device = "cpu",
+    guidance_scale: float | None = None,
+) -> tuple[Any, Any, dict[str, Any]]:
+    """Rebuilds the policy and the loss module of a ``udac train`` checkpoint.
 
+    Returns ``(policy, loss, payload)``: the policy and the loss carry the checkpoint's weights
+    (on ``device``), and ``payload`` is the checkpoint (see :mod:`torchrl_udac.trainers`), whose
+    ``"config"`` is the run's :class:`TrainConfig` as a dictionary. ``guidance_scale`` replaces the
+    run's classifier guidance scale (UDAC only).
+    """
     from torchrl_udac.baselines import is_baseline, make_baseline
-    from torchrl_udac.evaluation import evaluate_policy
     from torchrl_udac.trainers import check_state_dict_matches, load_checkpoint, make_udac
 
-    path = Path(args.checkpoint)
-    payload = load_checkpoint(path, map_location=args.device)
-    extra, config = payload["extra"], payload["config"]
+    path = Path(path)
+    payload = load_checkpoint(path, map_location=device)
+    extra = payload["extra"]
     if "model" not in extra or "env_id" not in extra:
         raise ValueError(f"{path} was not written by `udac train` (no model/env description).")
     model = dict(extra["model"])
@@ -610,18 +620,29 @@ def _evaluate(args: argparse.Namespace) -> dict[str, Any]:
     obs_dim, act_dim = model.pop("observation_dim"), model.pop("action_dim")
     low, high = model.pop("action_low"), model.pop("action_high")
     if is_baseline(method):
-        if args.guidance_scale is not None:
+        if guidance_scale is not None:
             raise ValueError(f"--guidance-scale applies to UDAC, not to {method}.")
         algorithm = make_baseline(method, obs_dim, act_dim, low, high, **model)
-        actor, loss = algorithm.policy, algorithm.loss
+        policy, loss = algorithm.policy, algorithm.loss
     else:
-        if args.guidance_scale is not None:
-            model["guidance_scale"] = args.guidance_scale
-        actor, _, loss = make_udac(obs_dim, act_dim, low, high, **model)
+        if guidance_scale is not None:
+            model["guidance_scale"] = guidance_scale
+        policy, _, loss = make_udac(obs_dim, act_dim, low, high, **model)
     check_state_dict_matches(loss, payload["loss"], what=f"checkpoint {path}")
     loss.load_state_dict(payload["loss"])
-    loss.to(args.device)
-    actor.to(args.device)
+    loss.to(device)
+    policy.to(device)
+    return policy, loss, payload
+
+
+def _evaluate(args: argparse.Namespace) -> dict[str, Any]:
+    from tensordict import TensorDict
+
+    from torchrl_udac.evaluation import evaluate_policy
+
+    path = Path(args.checkpoint)
+    actor, _, payload = load_trained(path, device=args.device, guidance_scale=args.guidance_scale)
+    extra, config = payload["extra"], payload["config"]
     stats = extra.get("observation_stats")
     stats = None if stats is None else TensorDict(stats, batch_size=[])
     env = _make_eval_env(

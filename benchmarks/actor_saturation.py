@@ -1,0 +1,108 @@
+"""How UDAC's actor uses its perturbation bound, on the dataset's states.
+
+UDAC's action is ``clip(beta + lambda a_max tanh(xi(s, beta)))``: a behaviour sample ``beta``
+moved by at most ``lambda a_max`` per dimension. For each ``udac train`` checkpoint of a UDAC
+method this script draws ``beta`` as the evaluation does (the deterministic reverse chain, or a
+sampled one with ``--stochastic``) at ``--states`` states of the run's dataset and prints, per
+action dimension:
+
+* ``|t|``: the mean of ``|tanh xi|`` (1 means the actor always moves by the full bound);
+* ``sat``: the share of states where ``|tanh xi| > --threshold`` (the tanh is saturated there,
+  so its gradient, and with it the actor's, is close to zero);
+* ``t``: the mean of ``tanh xi`` (its sign is the direction the actor pushes);
+* ``beta`` and ``action``: the mean behaviour and final action.
+
+Usage::
+
+    python benchmarks/actor_saturation.py runs/pointmass/udac/seed*/checkpoint.pt \\
+        [--states 2000] [--threshold 0.99] [--stochastic] [--datasets-root DIR]
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+import torch
+
+from torchrl_udac.baselines import is_baseline
+from torchrl_udac.cli import load_trained
+from torchrl_udac.data import minari_to_tensordict
+
+
+def perturbation_use(
+    actor, observation: torch.Tensor, *, deterministic: bool = True, threshold: float = 0.99
+) -> dict[str, torch.Tensor]:
+    """Per action dimension: mean ``|tanh xi|``, share beyond ``threshold``, mean ``tanh xi``,
+    mean behaviour action and mean final action at the states ``observation`` ``[n, obs_dim]``."""
+    if not 0.0 < threshold < 1.0:
+        raise ValueError(f"threshold must lie in (0, 1), got {threshold}.")
+    with torch.no_grad():
+        beta = actor.sample_behavior(observation, deterministic=deterministic)
+        t = torch.tanh(actor.perturbation(torch.cat([observation, beta], dim=-1)))
+        action = actor.perturb(observation, beta)
+    return {
+        "abs": t.abs().mean(0),
+        "saturated": (t.abs() > threshold).float().mean(0),
+        "mean": t.mean(0),
+        "behavior": beta.mean(0),
+        "action": action.mean(0),
+    }
+
+
+def _states(payload: dict, count: int, root: str | None, generator: torch.Generator):
+    extra = payload["extra"]
+    data = minari_to_tensordict(extra["dataset_id"], root=root)
+    observation = data["observation"].float()
+    index = torch.randperm(observation.shape[0], generator=generator)[:count]
+    observation = observation[index]
+    stats = extra.get("observation_stats")
+    if stats is not None:  # the run trained on normalised observations
+        observation = (observation - stats["loc"]) / stats["scale"]
+    return observation
+
+
+def _vector(values: torch.Tensor, decimals: int) -> str:
+    return "(" + ", ".join(f"{v:.{decimals}f}" for v in values.tolist()) + ")"
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("checkpoints", nargs="+", help="checkpoint.pt files of `udac train`")
+    parser.add_argument("--states", type=int, default=2000, help="dataset states to sample")
+    parser.add_argument("--threshold", type=float, default=0.99)
+    parser.add_argument("--stochastic", action="store_true", help="sampled behaviour actions")
+    parser.add_argument("--datasets-root", default=None)
+    parser.add_argument("--seed", type=int, default=0)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    if args.states < 1:
+        raise SystemExit(f"--states must be positive, got {args.states}.")
+    print("| checkpoint | lambda | abs(tanh xi) | saturated | mean tanh xi | beta | action |")
+    print("|---|---|---|---|---|---|---|")
+    for path in args.checkpoints:
+        actor, _, payload = load_trained(path)
+        method = payload["extra"]["model"].get("method", "udac")
+        if is_baseline(method):
+            raise SystemExit(f"{path} is a {method} checkpoint; this script reads UDAC's actor.")
+        generator = torch.Generator().manual_seed(args.seed)
+        torch.manual_seed(args.seed)  # the behaviour chain's noise, if sampled
+        observation = _states(payload, args.states, args.datasets_root, generator)
+        use = perturbation_use(
+            actor, observation, deterministic=not args.stochastic, threshold=args.threshold
+        )
+        print(
+            f"| {Path(path).parent} | {actor.lam:g} | {_vector(use['abs'], 3)} | "
+            f"{_vector(use['saturated'], 3)} | {_vector(use['mean'], 3)} | "
+            f"{_vector(use['behavior'], 4)} | {_vector(use['action'], 4)} |"
+        )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

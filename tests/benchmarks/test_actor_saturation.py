@@ -1,0 +1,73 @@
+"""The actor-saturation diagnostic: its numbers on a forced perturbation, and a tiny run end to end."""
+
+from __future__ import annotations
+
+import importlib.util
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+from tests.test_cli import TINY, datasets_root  # noqa: F401  (the tiny dataset fixture)
+from torchrl_udac.cli import load_trained, main
+from torchrl_udac.trainers import make_udac
+
+SCRIPT = Path(__file__).resolve().parents[2] / "benchmarks" / "actor_saturation.py"
+
+
+@pytest.fixture(scope="module")
+def script():
+    spec = importlib.util.spec_from_file_location("actor_saturation", SCRIPT)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module
+    try:
+        spec.loader.exec_module(module)
+        yield module
+    finally:
+        sys.modules.pop(spec.name, None)
+
+
+def test_forced_perturbations_are_measured_exactly(script):
+    torch.manual_seed(0)
+    actor, _, _ = make_udac(3, 2, -torch.ones(2), torch.ones(2), lam=0.5, hidden=8, num_steps=2)
+    last = [m for m in actor.perturbation.modules() if isinstance(m, torch.nn.Linear)][-1]
+    observation = torch.randn(64, 3)
+    with torch.no_grad():
+        last.weight.zero_()
+        last.bias.copy_(torch.tensor([20.0, -20.0]))  # tanh = +1 and -1 at every state
+    use = script.perturbation_use(actor, observation)
+    assert use["abs"].tolist() == [1.0, 1.0] and use["saturated"].tolist() == [1.0, 1.0]
+    assert use["mean"].tolist() == [1.0, -1.0]
+    beta = actor.sample_behavior(observation, deterministic=True)
+    expected = (beta + torch.tensor([0.5, -0.5])).clamp(-1, 1).mean(0)  # lambda a_max = 0.5
+    torch.testing.assert_close(use["action"], expected)
+    torch.testing.assert_close(use["behavior"], beta.mean(0))
+    with torch.no_grad():
+        last.bias.copy_(torch.tensor([0.5493, 0.0]))  # tanh = 0.5 and 0
+    use = script.perturbation_use(actor, observation, threshold=0.4)
+    torch.testing.assert_close(use["mean"], torch.tensor([0.5, 0.0]), atol=1e-4, rtol=0)
+    assert use["saturated"].tolist() == [1.0, 0.0]
+    with pytest.raises(ValueError, match="threshold"):
+        script.perturbation_use(actor, observation, threshold=1.0)
+
+
+def test_reads_a_trained_checkpoint(script, datasets_root, tmp_path, capsys):  # noqa: F811
+    run = tmp_path / "run"
+    argv = ["train", *TINY, "--datasets-root", datasets_root, "--output-dir", str(run)]
+    assert main([*argv, "--no-plots", "--lam", "0.5"]) == 0
+    capsys.readouterr()
+    checkpoint = str(run / "checkpoint.pt")
+    assert script.main([checkpoint, "--states", "5", "--datasets-root", datasets_root]) == 0
+    rows = [r for r in capsys.readouterr().out.splitlines() if r.startswith(f"| {run} |")]
+    assert len(rows) == 1 and rows[0].split(" | ")[1] == "0.5"
+    actor, loss, payload = load_trained(checkpoint)
+    assert payload["step"] == 4 and actor.lam == 0.5
+    for name, value in loss.state_dict().items():
+        assert torch.equal(value, payload["loss"][name]), name
+    baseline = tmp_path / "td3bc"
+    main([*argv[:-1], str(baseline), "--no-plots", "--method", "td3bc"])
+    with pytest.raises(SystemExit, match="td3bc checkpoint"):
+        script.main([str(baseline / "checkpoint.pt"), "--datasets-root", datasets_root])
+    with pytest.raises(ValueError, match="applies to UDAC"):
+        load_trained(baseline / "checkpoint.pt", guidance_scale=2.0)
