@@ -6,11 +6,17 @@ method this script draws ``beta`` as the evaluation does (the deterministic reve
 sampled one with ``--stochastic``) at ``--states`` states of the run's dataset and prints, per
 action dimension:
 
-* ``|t|``: the mean of ``|tanh xi|`` (1 means the actor always moves by the full bound);
-* ``sat``: the share of states where ``|tanh xi| > --threshold`` (the tanh is saturated there,
-  so its gradient, and with it the actor's, is close to zero);
-* ``t``: the mean of ``tanh xi`` (its sign is the direction the actor pushes);
-* ``beta`` and ``action``: the mean behaviour and final action.
+* ``abs(tanh xi)``: its mean absolute value (1: the actor always moves by the full bound);
+* ``saturated``: the share of states where ``|tanh xi| > --threshold`` (there the tanh's
+  derivative ``1 - tanh^2``, a factor of the actor's gradient, is below ``1 - threshold^2``);
+* ``mean tanh xi``: its mean (its sign is the direction the actor pushes);
+* ``beta`` and ``action``: the mean behaviour and final action;
+* ``wants lower``: the share of states where the actor's own objective (the loss's
+  :meth:`~torchrl_udac.objectives.DistortedActorLoss.distorted_objective`, read at the final
+  action) decreases with the action, i.e. where its gradient asks for a push towards ``-1``.
+
+A state-dependent actor pushes where its objective asks at each state; an actor whose ``tanh xi``
+is the same at every state pushes one way wherever the objective asks otherwise.
 
 Usage::
 
@@ -33,23 +39,37 @@ from torchrl_udac.data import minari_to_tensordict
 
 
 def perturbation_use(
-    actor, observation: torch.Tensor, *, deterministic: bool = True, threshold: float = 0.99
+    actor,
+    observation: torch.Tensor,
+    *,
+    objective=None,
+    deterministic: bool = True,
+    threshold: float = 0.99,
 ) -> dict[str, torch.Tensor]:
     """Per action dimension: mean ``|tanh xi|``, share beyond ``threshold``, mean ``tanh xi``,
-    mean behaviour action and mean final action at the states ``observation`` ``[n, obs_dim]``."""
+    mean behaviour action and mean final action at the states ``observation`` ``[n, obs_dim]``;
+    with ``objective`` (a :class:`~torchrl_udac.objectives.DistortedActorLoss`), also the share
+    of states where its :meth:`distorted_objective` decreases with the action (``wants_lower``)."""
     if not 0.0 < threshold < 1.0:
         raise ValueError(f"threshold must lie in (0, 1), got {threshold}.")
     with torch.no_grad():
         beta = actor.sample_behavior(observation, deterministic=deterministic)
         t = torch.tanh(actor.perturbation(torch.cat([observation, beta], dim=-1)))
         action = actor.perturb(observation, beta)
-    return {
+    use = {
         "abs": t.abs().mean(0),
         "saturated": (t.abs() > threshold).float().mean(0),
         "mean": t.mean(0),
         "behavior": beta.mean(0),
         "action": action.mean(0),
     }
+    if objective is not None:
+        action = action.clone().requires_grad_(True)
+        (grad,) = torch.autograd.grad(
+            objective.distorted_objective(observation, action).sum(), action
+        )
+        use["wants_lower"] = (grad < 0).float().mean(0)
+    return use
 
 
 def _states(payload: dict, count: int, root: str | None, generator: torch.Generator):
@@ -83,10 +103,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     if args.states < 1:
         raise SystemExit(f"--states must be positive, got {args.states}.")
-    print("| checkpoint | lambda | abs(tanh xi) | saturated | mean tanh xi | beta | action |")
-    print("|---|---|---|---|---|---|---|")
+    print(
+        "| checkpoint | lambda | abs(tanh xi) | saturated | mean tanh xi | beta | action "
+        "| wants lower |"
+    )
+    print("|---|---|---|---|---|---|---|---|")
     for path in args.checkpoints:
-        actor, _, payload = load_trained(path)
+        actor, loss, payload = load_trained(path)
         method = payload["extra"]["model"].get("method", "udac")
         if is_baseline(method):
             raise SystemExit(f"{path} is a {method} checkpoint; this script reads UDAC's actor.")
@@ -94,12 +117,17 @@ def main(argv: Sequence[str] | None = None) -> int:
         torch.manual_seed(args.seed)  # the behaviour chain's noise, if sampled
         observation = _states(payload, args.states, args.datasets_root, generator)
         use = perturbation_use(
-            actor, observation, deterministic=not args.stochastic, threshold=args.threshold
+            actor,
+            observation,
+            objective=loss.actor_objective,
+            deterministic=not args.stochastic,
+            threshold=args.threshold,
         )
         print(
             f"| {Path(path).parent} | {actor.lam:g} | {_vector(use['abs'], 3)} | "
             f"{_vector(use['saturated'], 3)} | {_vector(use['mean'], 3)} | "
-            f"{_vector(use['behavior'], 4)} | {_vector(use['action'], 4)} |"
+            f"{_vector(use['behavior'], 4)} | {_vector(use['action'], 4)} | "
+            f"{_vector(use['wants_lower'], 2)} |"
         )
     return 0
 

@@ -47,7 +47,16 @@ def test_forced_perturbations_are_measured_exactly(script):
         last.bias.copy_(torch.tensor([0.5493, 0.0]))  # tanh = 0.5 and 0
     use = script.perturbation_use(actor, observation, threshold=0.4)
     torch.testing.assert_close(use["mean"], torch.tensor([0.5, 0.0]), atol=1e-4, rtol=0)
-    assert use["saturated"].tolist() == [1.0, 0.0]
+    assert use["saturated"].tolist() == [1.0, 0.0] and "wants_lower" not in use
+
+    class Objective:  # D(Z(s, a)) = -a_0 where s_0 > 0, +a_0 elsewhere; +a_1 everywhere
+        def distorted_objective(self, observation, action):
+            sign = torch.where(observation[:, 0] > 0, -1.0, 1.0)
+            return sign * action[:, 0] + action[:, 1]
+
+    use = script.perturbation_use(actor, observation, objective=Objective())
+    share = (observation[:, 0] > 0).float().mean()
+    torch.testing.assert_close(use["wants_lower"], torch.stack([share, torch.tensor(0.0)]))
     with pytest.raises(ValueError, match="threshold"):
         script.perturbation_use(actor, observation, threshold=1.0)
 
@@ -61,6 +70,7 @@ def test_reads_a_trained_checkpoint(script, datasets_root, tmp_path, capsys):  #
     assert script.main([checkpoint, "--states", "5", "--datasets-root", datasets_root]) == 0
     rows = [r for r in capsys.readouterr().out.splitlines() if r.startswith(f"| {run} |")]
     assert len(rows) == 1 and rows[0].split(" | ")[1] == "0.5"
+    assert len(rows[0].split(" | ")) == 8  # every column, "wants lower" included
     actor, loss, payload = load_trained(checkpoint)
     assert payload["step"] == 4 and actor.lam == 0.5
     for name, value in loss.state_dict().items():

@@ -529,6 +529,46 @@ def test_actor_loss_critic_reduction(critic_reduction, value, make_networks):
     torch.testing.assert_close(out["loss_actor"], torch.tensor(-value))
 
 
+class LinearInAction(nn.Module):
+    """``Z_k(s, a; tau) = tau + offset_k + a . w_k``: two critics whose minimum switches with ``a``."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.offsets = nn.Parameter(torch.tensor([0.0, 0.1]))
+        self.w = nn.Parameter(torch.tensor([[1.0, -2.0], [3.0, 0.5]]))
+
+    def forward(self, observation, action, tau):
+        slope = (action.unsqueeze(-2) * self.w).sum(-1, keepdim=True)  # [..., 2, 1]
+        return tau.unsqueeze(-2) + self.offsets.view(-1, 1) + slope
+
+
+@pytest.mark.parametrize("critic_reduction", ["min", "first"])
+def test_distorted_objective_and_its_action_gradient(critic_reduction, make_networks):
+    nets = make_networks()
+    module = LinearInAction()
+    loss = DistortedActorLoss(
+        nets.actor,
+        as_critic(module),
+        distortion="cvar",
+        distortion_params={"alpha": 0.5},
+        num_tau_samples=4,
+        estimator="weights",  # levels 0.125 and 0.375, half each: mean level 0.25
+        critic_reduction=critic_reduction,
+    )
+    action = torch.tensor([[0.2, 0.0], [-0.2, 0.0]], requires_grad=True)
+    value = loss.distorted_objective(torch.randn(2, 3), action)
+    # Critic 0 gives 0.25 + a . (1, -2); critic 1 gives 0.35 + a . (3, 0.5).
+    first = 0.25 + action.detach() @ torch.tensor([1.0, -2.0])
+    second = 0.35 + action.detach() @ torch.tensor([3.0, 0.5])
+    expected = torch.minimum(first, second) if critic_reduction == "min" else first
+    torch.testing.assert_close(value.detach(), expected)
+    (grad,) = torch.autograd.grad(value.sum(), action)
+    # For "min", the first state reads critic 0 (0.45 < 0.95), the second critic 1 (-0.25 < 0.05).
+    slopes = [[1.0, -2.0], [3.0, 0.5]] if critic_reduction == "min" else [[1.0, -2.0]] * 2
+    torch.testing.assert_close(grad, torch.tensor(slopes))
+    assert all(p.grad is None for p in module.parameters())  # the critic is read, not trained
+
+
 def test_losses_sample_behavior_stochastically(make_networks, make_batch):
     """Losses run under deterministic exploration; their behaviour samples must still vary."""
     critic_loss, critic_module = constant_critic_loss(make_networks, num_target_quantiles=2)

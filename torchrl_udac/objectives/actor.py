@@ -148,18 +148,26 @@ class DistortedActorLoss(LossModule):
             return (quantiles * self._grid_weights).sum(-1)
         return quantiles.mean(-1)
 
-    def actor_loss(self, tensordict: TensorDictBase) -> tuple[torch.Tensor, dict]:
-        obs = get_key(tensordict, self.tensor_keys.observation)
-        beta = self.actor_network.sample_behavior(obs, grad=self.behavior_grad)
-        action = self.actor_network.perturb(obs, beta)
-        tau = self.quantile_levels(obs.shape[:-1], device=obs.device)
+    def distorted_objective(self, observation: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        """``D(Z(s, a))`` ``[...]`` as the actor maximises it: the critics read at
+        :meth:`quantile_levels`, reduced over critics, then :meth:`distorted_value`. Gradients
+        flow into ``action`` and not into the critic's parameters."""
+        tau = self.quantile_levels(observation.shape[:-1], device=observation.device)
         with self._detached_qvalue_params.to_module(self.qvalue_network):
-            quantiles = evaluate_quantiles(self.qvalue_network, self.tensor_keys, obs, action, tau)
+            quantiles = evaluate_quantiles(
+                self.qvalue_network, self.tensor_keys, observation, action, tau
+            )
         if self.critic_reduction == "min":
             quantiles = quantiles.min(dim=-2).values
         else:
             quantiles = quantiles[..., 0, :]
-        value = self.distorted_value(quantiles)
+        return self.distorted_value(quantiles)
+
+    def actor_loss(self, tensordict: TensorDictBase) -> tuple[torch.Tensor, dict]:
+        obs = get_key(tensordict, self.tensor_keys.observation)
+        beta = self.actor_network.sample_behavior(obs, grad=self.behavior_grad)
+        action = self.actor_network.perturb(obs, beta)
+        value = self.distorted_objective(obs, action)
         metadata = {
             "distorted_value": value.detach().mean(),
             "perturbation_size": (action - beta).detach().abs().mean(),
