@@ -37,6 +37,7 @@ import os
 import shlex
 import subprocess
 import sys
+import threading
 import time
 from collections.abc import Sequence
 from concurrent.futures import ThreadPoolExecutor, as_completed
@@ -343,9 +344,15 @@ def run_grid(runs: Sequence[Run], *, jobs: int, force: bool, in_process: bool) -
             print(f"[{index}/{len(runs)}] {wall:.1f} s", flush=True)
         return
 
+    lock = threading.Lock()
+
+    def say(line: str) -> None:  # one line at a time from the worker threads and this one
+        with lock:
+            print(line, flush=True)
+
     def start(index: int, run: Run) -> float:
         log = run.output_dir / "train.log"
-        print(f"[{index}/{len(runs)}] {run.command} (output: {log})", flush=True)
+        say(f"[{index}/{len(runs)}] {run.command} (output: {log})")
         return execute(run, in_process=False, log=log)
 
     failures = []
@@ -354,9 +361,9 @@ def run_grid(runs: Sequence[Run], *, jobs: int, force: bool, in_process: bool) -
         for future in as_completed(futures):
             index, run = futures[future]
             try:
-                print(f"[{index}/{len(runs)}] {future.result():.1f} s {run.output_dir}", flush=True)
+                say(f"[{index}/{len(runs)}] {future.result():.1f} s {run.output_dir}")
             except RuntimeError as err:
-                print(f"[{index}/{len(runs)}] failed: {err}", flush=True)
+                say(f"[{index}/{len(runs)}] failed: {err}")
                 failures.append(err)
     if failures:
         raise RuntimeError(f"{len(failures)} of {len(todo)} runs failed; see their train.log.")

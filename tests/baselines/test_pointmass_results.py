@@ -116,7 +116,11 @@ def test_jobs_run_children_with_logs(harness, datasets_root, tmp_path, capsys): 
             "--eval-episodes", "2", "--lams", "", "--jobs", "2",
             "--train-args", shlex.join([*extra, "--no-plots"])]  # fmt: skip
     assert harness.main(argv) == 0
-    assert capsys.readouterr().out.count("(output: ") == 2
+    printed = capsys.readouterr().out.splitlines()
+    progress = [line for line in printed if line.startswith("[")]
+    assert sum("(output: " in line for line in progress) == 2
+    # Two starts and two ends, each on its own line even though the threads print concurrently.
+    assert sum(line.count("[") == 1 for line in progress) == 4
     for seed in (0, 1):
         folder = out / "td3bc" / f"seed{seed}"
         assert json.loads((folder / "results.json").read_text())["steps"] == 2
