@@ -621,7 +621,7 @@ def load_trained(
     low, high = model.pop("action_low"), model.pop("action_high")
     if is_baseline(method):
         if guidance_scale is not None:
-            raise ValueError(f"--guidance-scale applies to UDAC, not to {method}.")
+            raise ValueError(f"guidance_scale (--guidance-scale) applies to UDAC, not to {method}.")
         algorithm = make_baseline(method, obs_dim, act_dim, low, high, **model)
         policy, loss = algorithm.policy, algorithm.loss
     else:
