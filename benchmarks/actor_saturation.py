@@ -54,7 +54,7 @@ def perturbation_use(
         raise ValueError(f"threshold must lie in (0, 1), got {threshold}.")
     with torch.no_grad():
         beta = actor.sample_behavior(observation, deterministic=deterministic)
-        t = torch.tanh(actor.perturbation(torch.cat([observation, beta], dim=-1)))
+        t = actor.direction(observation, beta)
         action = actor.perturb(observation, beta)
     use = {
         "abs": t.abs().mean(0),

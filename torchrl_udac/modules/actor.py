@@ -89,11 +89,15 @@ class PerturbationActor(TensorDictModuleBase):
             observation, deterministic=deterministic, grad=grad, generator=generator
         )
 
+    def direction(self, observation: torch.Tensor, behavior_action: torch.Tensor) -> torch.Tensor:
+        """``tanh(xi(s, beta))`` in ``[-1, 1]``: the perturbation as a share of its bound."""
+        return torch.tanh(self.perturbation(torch.cat([observation, behavior_action], dim=-1)))
+
     def perturb(self, observation: torch.Tensor, behavior_action: torch.Tensor) -> torch.Tensor:
         """``clip(beta + lambda a_max tanh(xi(s, beta)))``."""
         low, high = self.behavior.action_low, self.behavior.action_high
         scale = self.lam * 0.5 * (high - low)
-        delta = torch.tanh(self.perturbation(torch.cat([observation, behavior_action], dim=-1)))
+        delta = self.direction(observation, behavior_action)
         return torch.maximum(torch.minimum(behavior_action + scale * delta, high), low)
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
