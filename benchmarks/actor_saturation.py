@@ -13,7 +13,10 @@ action dimension:
 * ``beta`` and ``action``: the mean behaviour and final action;
 * ``wants lower``: the share of states where the actor's own objective (the loss's
   :meth:`~torchrl_udac.objectives.DistortedActorLoss.distorted_objective`, read at the final
-  action) decreases with the action, i.e. where its gradient asks for a push towards ``-1``.
+  action) decreases with the action, i.e. where its gradient asks for a push towards ``-1``;
+* ``80 % at step``: the first training step at which the run's logged mean perturbation
+  ``|action - beta|`` (``logs/scalars/train/perturbation_size.csv`` beside the checkpoint) passed
+  80 % of its bound ``lambda a_max`` (``never``; ``-`` without that log).
 
 A state-dependent actor pushes where its objective asks at each state; an actor whose ``tanh xi``
 is the same at every state pushes one way wherever the objective asks otherwise.
@@ -27,6 +30,7 @@ Usage::
 from __future__ import annotations
 
 import argparse
+import csv
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -72,6 +76,25 @@ def perturbation_use(
     return use
 
 
+def first_step_above(log: Path, threshold: float) -> int | None:
+    """The first step of a ``step,value`` CSV log whose value exceeds ``threshold`` (``None``)."""
+    with open(log, encoding="utf-8") as handle:
+        for row in csv.reader(handle):
+            if row and row[0].isdigit() and float(row[1]) > threshold:
+                return int(row[0])
+    return None
+
+
+def _saturation_step(actor, checkpoint: Path) -> str:
+    log = checkpoint.parent / "logs" / "scalars" / "train" / "perturbation_size.csv"
+    if not log.is_file():
+        return "-"
+    low, high = actor.behavior.action_low, actor.behavior.action_high
+    bound = float((actor.lam * 0.5 * (high - low)).mean())
+    step = first_step_above(log, 0.8 * bound) if bound > 0 else None
+    return "never" if step is None else str(step)
+
+
 def _states(payload: dict, count: int, root: str | None, generator: torch.Generator):
     extra = payload["extra"]
     data = minari_to_tensordict(extra["dataset_id"], root=root)
@@ -105,9 +128,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         raise SystemExit(f"--states must be positive, got {args.states}.")
     print(
         "| checkpoint | lambda | abs(tanh xi) | saturated | mean tanh xi | beta | action "
-        "| wants lower |"
+        "| wants lower | 80 % at step |"
     )
-    print("|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|")
     for path in args.checkpoints:
         actor, loss, payload = load_trained(path)
         method = payload["extra"]["model"].get("method", "udac")
@@ -127,7 +150,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             f"| {Path(path).parent} | {actor.lam:g} | {_vector(use['abs'], 3)} | "
             f"{_vector(use['saturated'], 3)} | {_vector(use['mean'], 3)} | "
             f"{_vector(use['behavior'], 4)} | {_vector(use['action'], 4)} | "
-            f"{_vector(use['wants_lower'], 2)} |"
+            f"{_vector(use['wants_lower'], 2)} | {_saturation_step(actor, Path(path))} |"
         )
     return 0
 

@@ -61,6 +61,13 @@ def test_forced_perturbations_are_measured_exactly(script):
         script.perturbation_use(actor, observation, threshold=1.0)
 
 
+def test_first_step_above_reads_the_log(script, tmp_path):
+    log = tmp_path / "perturbation_size.csv"
+    log.write_text("10,0.001\n20,0.019\n30,0.0201\n40,0.03\n")
+    assert script.first_step_above(log, 0.02) == 30
+    assert script.first_step_above(log, 0.05) is None
+
+
 def test_reads_a_trained_checkpoint(script, datasets_root, tmp_path, capsys):  # noqa: F811
     run = tmp_path / "run"
     argv = ["train", *TINY, "--datasets-root", datasets_root, "--output-dir", str(run)]
@@ -70,7 +77,9 @@ def test_reads_a_trained_checkpoint(script, datasets_root, tmp_path, capsys):  #
     assert script.main([checkpoint, "--states", "5", "--datasets-root", datasets_root]) == 0
     rows = [r for r in capsys.readouterr().out.splitlines() if r.startswith(f"| {run} |")]
     assert len(rows) == 1 and rows[0].split(" | ")[1] == "0.5"
-    assert len(rows[0].split(" | ")) == 8  # every column, "wants lower" included
+    assert len(rows[0].split(" | ")) == 9  # every column, "wants lower" included
+    last = rows[0].split(" | ")[-1].rstrip(" |")
+    assert last == "never" or last.isdigit()  # the run's perturbation log was read
     actor, loss, payload = load_trained(checkpoint)
     assert payload["step"] == 4 and actor.lam == 0.5
     for name, value in loss.state_dict().items():
