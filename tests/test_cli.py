@@ -73,19 +73,23 @@ def test_actor_flags_reach_the_actor_loss():
     from torchrl_udac.trainers import make_udac
 
     flags = ["train", "--estimator", "weights", "--critic-reduction", "first"]
+    flags += ["--perturbation-penalty", "0.01"]
     args = build_parser().parse_args(flags)
     config = TrainConfig(
         estimator=args.estimator,
         critic_reduction=args.critic_reduction,
+        perturbation_penalty=args.perturbation_penalty,
         hidden=8,
         critic_hidden=8,
     )
     _, _, loss = make_udac(4, 2, **config.model_kwargs())
     objective = loss.actor_objective
     assert (objective.estimator, objective.critic_reduction) == ("weights", "first")
+    assert objective.perturbation_penalty == 0.01
     _, _, loss = make_udac(4, 2, **TrainConfig(hidden=8, critic_hidden=8).model_kwargs())
     objective = loss.actor_objective
     assert (objective.estimator, objective.critic_reduction) == ("sample", "min")
+    assert objective.perturbation_penalty == 0.0  # off unless asked for, as published
     assert (cli._ESTIMATORS, cli._CRITIC_REDUCTIONS) == (
         actor._ESTIMATORS,
         actor._CRITIC_REDUCTIONS,

@@ -92,6 +92,9 @@ class TrainConfig:
             distortion's density); see :class:`~torchrl_udac.objectives.DistortedActorLoss`.
         critic_reduction: how the actor combines the two critics' quantiles: ``min``
             (elementwise minimum, the default) or ``first`` (the first critic only).
+        perturbation_penalty: weight of a penalty on the perturbation network's pre-``tanh``
+            output (0, the default: none, as published); see
+            :class:`~torchrl_udac.objectives.DistortedActorLoss`.
         normalize_observations: normalise observations with the dataset's statistics.
         reward_scale: factor applied to the dataset's rewards.
         eval_episodes: episodes of the final evaluation.
@@ -144,6 +147,7 @@ class TrainConfig:
     num_tau_samples: int = 8
     estimator: str = "sample"
     critic_reduction: str = "min"
+    perturbation_penalty: float = 0.0
     normalize_observations: bool = False
     reward_scale: float = 1.0
     eval_episodes: int = 100
@@ -206,6 +210,7 @@ class TrainConfig:
             "num_tau_samples": self.num_tau_samples,
             "estimator": self.estimator,
             "critic_reduction": self.critic_reduction,
+            "perturbation_penalty": self.perturbation_penalty,
             "num_quantiles": self.num_quantiles,
             "num_target_quantiles": self.num_quantiles,
             "gamma": self.gamma,

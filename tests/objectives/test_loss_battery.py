@@ -569,6 +569,56 @@ def test_distorted_objective_and_its_action_gradient(critic_reduction, make_netw
     assert all(p.grad is None for p in module.parameters())  # the critic is read, not trained
 
 
+def constant_preactivation(actor, values):
+    """Makes the perturbation network output ``values`` at every input."""
+    last = actor.perturbation[-1]
+    with torch.no_grad():
+        last.weight.zero_()
+        last.bias.copy_(torch.tensor(values))
+    return last
+
+
+def test_perturbation_penalty_adds_the_mean_squared_preactivation(make_networks):
+    nets = make_networks()
+    constant_preactivation(nets.actor, [0.5, -2.0])
+    kwargs = {"distortion": "neutral", "num_tau_samples": 4, "estimator": "weights"}
+    module = QuantileIsLevel([0.0, 0.0])
+    plain = DistortedActorLoss(nets.actor, as_critic(module), **kwargs)
+    penalised = DistortedActorLoss(
+        nets.actor, as_critic(module), perturbation_penalty=0.3, **kwargs
+    )
+    data = TensorDict({"observation": torch.randn(5, 3)}, batch_size=[5])
+    out, out_penalised = plain(data), penalised(data)
+    # The critic's quantile is its level: the neutral grid's mean level is 0.5 at any action.
+    torch.testing.assert_close(out["loss_actor"], torch.tensor(-0.5))
+    # 0.3 * mean(0.5^2, 2^2) = 0.3 * 2.125
+    torch.testing.assert_close(out_penalised["loss_actor"], torch.tensor(-0.5 + 0.3 * 2.125))
+    for o in (out, out_penalised):
+        torch.testing.assert_close(o["perturbation_preactivation"], torch.tensor(1.25))
+
+
+@pytest.mark.parametrize("penalty", [0.0, 0.05])
+def test_perturbation_penalty_keeps_a_gradient_past_the_tanh_knee(penalty, make_networks):
+    """At ``xi = (8, -8)`` the objective's gradient reaches ``xi`` scaled by
+    ``1 - tanh(8)^2 = 4.5e-7``; the penalty's own gradient ``c * xi`` pulls it back."""
+    nets = make_networks()
+    last = constant_preactivation(nets.actor, [8.0, -8.0])
+    loss = DistortedActorLoss(
+        nets.actor,
+        as_critic(LinearInAction()),
+        distortion="neutral",
+        num_tau_samples=4,
+        estimator="weights",
+        perturbation_penalty=penalty,
+    )
+    loss(TensorDict({"observation": torch.randn(64, 3)}, batch_size=[64]))["loss_actor"].backward()
+    # d/d xi_k of c * (xi_1^2 + xi_2^2) / 2 is c * xi_k; the objective adds at most
+    # |w| * lambda a_max * (1 - tanh(8)^2) = 3 * 0.5 * 4.5e-7.
+    torch.testing.assert_close(
+        last.bias.grad, torch.tensor([8.0, -8.0]) * penalty, atol=1e-6, rtol=0.0
+    )
+
+
 def test_losses_sample_behavior_stochastically(make_networks, make_batch):
     """Losses run under deterministic exploration; their behaviour samples must still vary."""
     critic_loss, critic_module = constant_critic_loss(make_networks, num_target_quantiles=2)
@@ -664,6 +714,7 @@ def test_guidance_label_out_of_range_raises(name, label, make_networks, make_bat
         ("actor", {"estimator": "grid"}, "estimator"),
         ("actor", {"critic_reduction": "mean"}, "critic_reduction"),
         ("actor", {"num_tau_samples": 0}, "num_tau_samples"),
+        ("actor", {"perturbation_penalty": -0.1}, "perturbation_penalty"),
         ("actor", {"distortion": "var"}, "Unknown distortion"),
         ("udac", {"estimator": "grid"}, "estimator"),
     ],

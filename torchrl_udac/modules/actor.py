@@ -89,16 +89,25 @@ class PerturbationActor(TensorDictModuleBase):
             observation, deterministic=deterministic, grad=grad, generator=generator
         )
 
+    def preactivation(
+        self, observation: torch.Tensor, behavior_action: torch.Tensor
+    ) -> torch.Tensor:
+        """``xi(s, beta)``: the perturbation network's output, before the ``tanh``."""
+        return self.perturbation(torch.cat([observation, behavior_action], dim=-1))
+
     def direction(self, observation: torch.Tensor, behavior_action: torch.Tensor) -> torch.Tensor:
         """``tanh(xi(s, beta))`` in ``[-1, 1]``: the perturbation as a share of its bound."""
-        return torch.tanh(self.perturbation(torch.cat([observation, behavior_action], dim=-1)))
+        return torch.tanh(self.preactivation(observation, behavior_action))
+
+    def shift(self, behavior_action: torch.Tensor, direction: torch.Tensor) -> torch.Tensor:
+        """``clip(beta + lambda a_max direction)`` for a ``direction`` in ``[-1, 1]``."""
+        low, high = self.behavior.action_low, self.behavior.action_high
+        scale = self.lam * 0.5 * (high - low)
+        return torch.maximum(torch.minimum(behavior_action + scale * direction, high), low)
 
     def perturb(self, observation: torch.Tensor, behavior_action: torch.Tensor) -> torch.Tensor:
         """``clip(beta + lambda a_max tanh(xi(s, beta)))``."""
-        low, high = self.behavior.action_low, self.behavior.action_high
-        scale = self.lam * 0.5 * (high - low)
-        delta = self.direction(observation, behavior_action)
-        return torch.maximum(torch.minimum(behavior_action + scale * delta, high), low)
+        return self.shift(behavior_action, self.direction(observation, behavior_action))
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         observation = tensordict.get(self.in_keys[0])

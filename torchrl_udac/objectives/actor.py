@@ -34,6 +34,14 @@ class DistortedActorLoss(LossModule):
     unless ``behavior_grad=True`` (Diffusion-QL style, then the actor loss also trains the
     diffusion model).
 
+    ``perturbation_penalty = c > 0`` adds ``c * mean(xi(s, beta)^2)`` on the perturbation
+    network's pre-``tanh`` output to the loss (as SAC's original code regularised its pre-``tanh``
+    mean). It is not part of UDAC as published, and is off by default. Without it an objective
+    whose gradient points one way at most states can drive ``xi`` far past the ``tanh``'s knee,
+    where the factor ``1 - tanh^2`` of the gradient vanishes and the states that ask for the
+    other way can no longer turn the perturbation back; the penalty keeps ``xi`` where the
+    ``tanh`` still has a slope.
+
     Args:
         actor_network (PerturbationActor): the policy.
         qvalue_network (TensorDictModule): the quantile critic (``[..., num_critics, n_tau]``).
@@ -48,6 +56,8 @@ class DistortedActorLoss(LossModule):
         estimator (str): ``"sample"`` (default) or ``"weights"``.
         critic_reduction (str): ``"min"`` over critics (default) or ``"first"``.
         behavior_grad (bool): let the loss flow into the diffusion model. Defaults to ``False``.
+        perturbation_penalty (float): weight ``c >= 0`` of the penalty on ``xi``'s pre-``tanh``
+            output. Defaults to 0 (none, as published).
         reduction (str): ``"mean"`` (default), ``"sum"`` or ``"none"``.
 
     Examples:
@@ -61,7 +71,7 @@ class DistortedActorLoss(LossModule):
         >>> loss = DistortedActorLoss(actor, critic, distortion="wang", distortion_params={"eta": -0.75})
         >>> out = loss(TensorDict({"observation": torch.randn(6, 3)}, batch_size=[6]))
         >>> sorted(out.keys())
-        ['distorted_value', 'loss_actor', 'perturbation_size']
+        ['distorted_value', 'loss_actor', 'perturbation_preactivation', 'perturbation_size']
     """
 
     @dataclass
@@ -82,7 +92,7 @@ class DistortedActorLoss(LossModule):
 
     tensor_keys: _AcceptedKeys
     default_keys = _AcceptedKeys
-    out_keys = ["loss_actor", "distorted_value", "perturbation_size"]
+    out_keys = ["loss_actor", "distorted_value", "perturbation_size", "perturbation_preactivation"]
 
     actor_network: PerturbationActor
     qvalue_network: TensorDictModule
@@ -102,9 +112,15 @@ class DistortedActorLoss(LossModule):
         estimator: str = "sample",
         critic_reduction: str = "min",
         behavior_grad: bool = False,
+        perturbation_penalty: float = 0.0,
         reduction: str = "mean",
     ) -> None:
         super().__init__()
+        if not perturbation_penalty >= 0.0:
+            raise ValueError(
+                "perturbation_penalty (the weight of the penalty on the perturbation's pre-tanh "
+                f"output) must be >= 0, got {perturbation_penalty}; use 0 for none."
+            )
         if estimator not in _ESTIMATORS:
             raise ValueError(f"estimator must be one of {_ESTIMATORS}, got {estimator!r}.")
         if critic_reduction not in _CRITIC_REDUCTIONS:
@@ -118,6 +134,7 @@ class DistortedActorLoss(LossModule):
         self.estimator = estimator
         self.critic_reduction = critic_reduction
         self.behavior_grad = bool(behavior_grad)
+        self.perturbation_penalty = float(perturbation_penalty)
         self.reduction = check_reduction(reduction)
         self.convert_to_functional(actor_network, "actor_network")
         self.convert_to_functional(qvalue_network, "qvalue_network")
@@ -166,13 +183,18 @@ class DistortedActorLoss(LossModule):
     def actor_loss(self, tensordict: TensorDictBase) -> tuple[torch.Tensor, dict]:
         obs = get_key(tensordict, self.tensor_keys.observation)
         beta = self.actor_network.sample_behavior(obs, grad=self.behavior_grad)
-        action = self.actor_network.perturb(obs, beta)
+        xi = self.actor_network.preactivation(obs, beta)
+        action = self.actor_network.shift(beta, torch.tanh(xi))
         value = self.distorted_objective(obs, action)
+        loss = -value
+        if self.perturbation_penalty:
+            loss = loss + self.perturbation_penalty * xi.pow(2).mean(-1)
         metadata = {
             "distorted_value": value.detach().mean(),
             "perturbation_size": (action - beta).detach().abs().mean(),
+            "perturbation_preactivation": xi.detach().abs().mean(),
         }
-        return self._reduce_loss(-value, reduction=self.reduction), metadata
+        return self._reduce_loss(loss, reduction=self.reduction), metadata
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         loss, metadata = self.actor_loss(tensordict)

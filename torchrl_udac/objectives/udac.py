@@ -111,6 +111,7 @@ class UDACLoss(LossModule):
         estimator: str = "sample",
         critic_reduction: str = "min",
         behavior_grad: bool = False,
+        perturbation_penalty: float = 0.0,
         num_quantiles: int = 32,
         num_target_quantiles: int = 32,
         kappa: float = 1.0,
@@ -139,6 +140,7 @@ class UDACLoss(LossModule):
             estimator=estimator,
             critic_reduction=critic_reduction,
             behavior_grad=behavior_grad,
+            perturbation_penalty=perturbation_penalty,
             reduction=reduction,
         )
         # The targets live in the critic loss; expose them for SoftUpdate(self, ...).

@@ -43,6 +43,7 @@ def make_udac(
     gamma: float = 0.99,
     critic_reduction: str = "min",
     behavior_grad: bool = False,
+    perturbation_penalty: float = 0.0,
 ) -> tuple[PerturbationActor, torch.nn.Module, UDACLoss]:
     """Builds UDAC's actor, twin quantile critic and :class:`~torchrl_udac.objectives.UDACLoss`.
 
@@ -79,7 +80,7 @@ def make_udac(
         distortion: distortion risk measure of the actor (``"cvar"``, ``"wang"``, ``"cpw"``,
             ``"pow"``, ``"neutral"``). Defaults to ``"cvar"``.
         distortion_params: its parameters; defaults to ``{"alpha": 0.1}`` for CVaR.
-        num_tau_samples, estimator, critic_reduction, behavior_grad: see
+        num_tau_samples, estimator, critic_reduction, behavior_grad, perturbation_penalty: see
             :class:`~torchrl_udac.objectives.DistortedActorLoss`.
         num_quantiles, num_target_quantiles, gamma: see
             :class:`~torchrl_udac.objectives.QuantileCriticLoss`.
@@ -145,6 +146,7 @@ def make_udac(
         estimator=estimator,
         critic_reduction=critic_reduction,
         behavior_grad=behavior_grad,
+        perturbation_penalty=perturbation_penalty,
         num_quantiles=num_quantiles,
         num_target_quantiles=num_target_quantiles,
         gamma=gamma,
