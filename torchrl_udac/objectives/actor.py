@@ -165,20 +165,26 @@ class DistortedActorLoss(LossModule):
             return (quantiles * self._grid_weights).sum(-1)
         return quantiles.mean(-1)
 
-    def distorted_objective(self, observation: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
-        """``D(Z(s, a))`` ``[...]`` as the actor maximises it: the critics read at
-        :meth:`quantile_levels`, reduced over critics, then :meth:`distorted_value`. Gradients
-        flow into ``action`` and not into the critic's parameters."""
-        tau = self.quantile_levels(observation.shape[:-1], device=observation.device)
+    def critic_quantiles(
+        self, observation: torch.Tensor, action: torch.Tensor, tau: torch.Tensor
+    ) -> torch.Tensor:
+        """``Z(s, a; tau)`` ``[..., n]`` at the levels ``tau`` ``[..., n]``, reduced over the
+        critics as the actor reads them (``critic_reduction``). Gradients flow into ``action``
+        and not into the critic's parameters."""
         with self._detached_qvalue_params.to_module(self.qvalue_network):
             quantiles = evaluate_quantiles(
                 self.qvalue_network, self.tensor_keys, observation, action, tau
             )
         if self.critic_reduction == "min":
-            quantiles = quantiles.min(dim=-2).values
-        else:
-            quantiles = quantiles[..., 0, :]
-        return self.distorted_value(quantiles)
+            return quantiles.min(dim=-2).values
+        return quantiles[..., 0, :]
+
+    def distorted_objective(self, observation: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        """``D(Z(s, a))`` ``[...]`` as the actor maximises it: :meth:`critic_quantiles` at
+        :meth:`quantile_levels`, then :meth:`distorted_value`. Gradients flow into ``action`` and
+        not into the critic's parameters."""
+        tau = self.quantile_levels(observation.shape[:-1], device=observation.device)
+        return self.distorted_value(self.critic_quantiles(observation, action, tau))
 
     def actor_loss(self, tensordict: TensorDictBase) -> tuple[torch.Tensor, dict]:
         obs = get_key(tensordict, self.tensor_keys.observation)
