@@ -37,7 +37,7 @@ def test_discounted_returns_of_known_paths(script):
     # From the corner (0, 0), (-0.1, -0.1) stays there: -(sqrt(0.02) + 0.1) for every step.
     actions = {0: [-0.1, 0.0], 1: [-0.1, -0.1]}
     out = script.discounted_rollouts(
-        lambda obs: np.array([actions[0], actions[1]], dtype=np.float32)[: len(obs)],
+        lambda obs: np.array([actions[0], actions[1]], dtype=np.float32),
         [RiskyPointMassEnv(), RiskyPointMassEnv()],
         [(0.3, 0.1), (0.0, 0.0)],
         gamma=gamma,
