@@ -2,29 +2,19 @@
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import shlex
-import sys
-from pathlib import Path
 
 import pytest
 
+from tests.benchmark_scripts import imported_benchmark
 from tests.test_cli import TINY, datasets_root  # noqa: F401  (the tiny dataset fixture)
-
-SCRIPT = Path(__file__).resolve().parents[2] / "benchmarks" / "pointmass_results.py"
 
 
 @pytest.fixture(scope="module")
 def harness():
-    spec = importlib.util.spec_from_file_location("pointmass_results", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module  # its dataclasses look their module up
-    try:
-        spec.loader.exec_module(module)
+    with imported_benchmark("pointmass_results") as module:
         yield module
-    finally:
-        sys.modules.pop(spec.name, None)
 
 
 def without(argv: list[str], *flags: str) -> list[str]:

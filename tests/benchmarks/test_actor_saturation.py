@@ -2,30 +2,19 @@
 
 from __future__ import annotations
 
-import importlib.util
-import sys
-from pathlib import Path
-
 import pytest
 import torch
 
+from tests.benchmark_scripts import imported_benchmark
 from tests.test_cli import TINY, datasets_root  # noqa: F401  (the tiny dataset fixture)
 from torchrl_udac.cli import load_trained, main
 from torchrl_udac.trainers import make_udac
 
-SCRIPT = Path(__file__).resolve().parents[2] / "benchmarks" / "actor_saturation.py"
-
 
 @pytest.fixture(scope="module")
 def script():
-    spec = importlib.util.spec_from_file_location("actor_saturation", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module
-    try:
-        spec.loader.exec_module(module)
+    with imported_benchmark("actor_saturation") as module:
         yield module
-    finally:
-        sys.modules.pop(spec.name, None)
 
 
 def test_forced_perturbations_are_measured_exactly(script):

@@ -2,32 +2,22 @@
 
 from __future__ import annotations
 
-import importlib.util
 import math
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
 
+from tests.benchmark_scripts import imported_benchmark
 from tests.test_cli import TINY, datasets_root  # noqa: F401  (the tiny dataset fixture)
 from torchrl_udac.cli import main
 from torchrl_udac.envs.risky_pointmass import RiskyPointMassEnv
 
-SCRIPT = Path(__file__).resolve().parents[2] / "benchmarks" / "critic_calibration.py"
-
 
 @pytest.fixture(scope="module")
 def script():
-    spec = importlib.util.spec_from_file_location("critic_calibration", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module
-    try:
-        spec.loader.exec_module(module)
+    with imported_benchmark("critic_calibration") as module:
         yield module
-    finally:
-        sys.modules.pop(spec.name, None)
 
 
 def test_discounted_returns_of_known_paths(script):

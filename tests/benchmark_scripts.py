@@ -1,0 +1,26 @@
+"""Imports a script of ``benchmarks/`` as a module, for the tests of its functions."""
+
+from __future__ import annotations
+
+import importlib.util
+import sys
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from types import ModuleType
+
+BENCHMARKS = Path(__file__).resolve().parents[1] / "benchmarks"
+
+
+@contextmanager
+def imported_benchmark(name: str) -> Iterator[ModuleType]:
+    """``benchmarks/<name>.py`` as the module ``name`` for the duration of the block (registered in
+    ``sys.modules`` meanwhile: a script's dataclasses look their module up there)."""
+    spec = importlib.util.spec_from_file_location(name, BENCHMARKS / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[name] = module
+    try:
+        spec.loader.exec_module(module)
+        yield module
+    finally:
+        sys.modules.pop(name, None)
