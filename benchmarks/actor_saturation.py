@@ -89,8 +89,7 @@ def _saturation_step(actor, checkpoint: Path) -> str:
     log = checkpoint.parent / "logs" / "scalars" / "train" / "perturbation_size.csv"
     if not log.is_file():
         return "-"
-    low, high = actor.behavior.action_low, actor.behavior.action_high
-    bound = float((actor.lam * 0.5 * (high - low)).mean())
+    bound = float(actor.bound.mean())
     step = first_step_above(log, 0.8 * bound) if bound > 0 else None
     return "never" if step is None else str(step)
 

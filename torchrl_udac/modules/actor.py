@@ -50,6 +50,8 @@ class PerturbationActor(TensorDictModuleBase):
         >>> td = actor(TensorDict({"observation": torch.randn(4, 3)}, batch_size=[4]))
         >>> td["action"].shape, bool(((td["action"] - td["behavior_action"]).abs() <= 0.25).all())
         (torch.Size([4, 2]), True)
+        >>> actor.bound  # lambda a_max: 0.25 of the half-range 1 of the default bounds [-1, 1]
+        tensor([0.2500, 0.2500])
     """
 
     def __init__(
@@ -99,11 +101,15 @@ class PerturbationActor(TensorDictModuleBase):
         """``tanh(xi(s, beta))`` in ``[-1, 1]``: the perturbation as a share of its bound."""
         return torch.tanh(self.preactivation(observation, behavior_action))
 
+    @property
+    def bound(self) -> torch.Tensor:
+        """``lambda a_max`` per action dimension: the largest move away from ``beta``."""
+        return self.lam * 0.5 * (self.behavior.action_high - self.behavior.action_low)
+
     def shift(self, behavior_action: torch.Tensor, direction: torch.Tensor) -> torch.Tensor:
         """``clip(beta + lambda a_max direction)`` for a ``direction`` in ``[-1, 1]``."""
         low, high = self.behavior.action_low, self.behavior.action_high
-        scale = self.lam * 0.5 * (high - low)
-        return torch.maximum(torch.minimum(behavior_action + scale * direction, high), low)
+        return torch.maximum(torch.minimum(behavior_action + self.bound * direction, high), low)
 
     def perturb(self, observation: torch.Tensor, behavior_action: torch.Tensor) -> torch.Tensor:
         """``clip(beta + lambda a_max tanh(xi(s, beta)))``."""
