@@ -2,8 +2,9 @@
 
 Each run is one ``udac train`` into its own folder of ``--output`` (a child process by default,
 ``--in-process`` to call the command line in this process). Runs that already hold a
-``results.json`` are kept (pass ``--force`` to redo them), so an interrupted grid continues where
-it stopped. Then the script writes a Markdown report (default ``<output>/results.md``, the layout
+``results.json`` are kept (pass ``--force`` to redo them) and a run that an interrupted attempt
+left with a checkpoint continues from it (``udac train --resume``), so an interrupted grid
+continues where it stopped. Then the script writes a Markdown report (default ``<output>/results.md``, the layout
 of ``docs/results.md``): the table of the paper (mean / median / CVaR_0.1 / violations over
 ``--eval-episodes`` episodes, mean (std) over seeds), the measured rows beside the rows quoted
 from the paper, the exact command and wall time of every run, and the lambda figure (CVaR_0.1 of
@@ -97,6 +98,19 @@ class Run:
     def done(self) -> bool:
         return self.results_file.is_file()
 
+    @property
+    def checkpoint(self) -> Path:
+        return self.output_dir / "checkpoint.pt"
+
+    def resume_step(self, *, force: bool = False) -> int | None:
+        """The step an unfinished run continues from: that of the checkpoint an interrupted
+        attempt left (``None``: no checkpoint, a finished run, or ``force``, which starts over)."""
+        if force or self.done or not self.checkpoint.is_file():
+            return None
+        from torchrl_udac.trainers import load_checkpoint
+
+        return int(load_checkpoint(self.checkpoint)["step"])
+
 
 def _floats(text: str) -> list[float]:
     """Comma-separated numbers; an empty string is an empty list (no lambda ablation)."""
@@ -169,29 +183,40 @@ def plan_runs(args: argparse.Namespace) -> list[Run]:
     return runs
 
 
-def execute(run: Run, *, in_process: bool, log: Path | None = None) -> float:
+def execute(run: Run, *, in_process: bool, log: Path | None = None, force: bool = False) -> float:
     """Runs one ``udac train``; returns its wall time (seconds), also stored beside its results.
 
-    ``log``: a file that receives the child process's output (default: this process's).
+    A run that an earlier attempt left unfinished with a checkpoint continues from it
+    (``udac train --resume``, which restores the optimisation exactly) unless ``force``; its
+    stored wall time is then that of this attempt, with the step it resumed at.
+
+    ``log``: a file that receives the child process's output (default: this process's); a
+    resumed run appends to it.
     """
     run.output_dir.mkdir(parents=True, exist_ok=True)
+    resumed = run.resume_step(force=force)
+    argv = run.argv if resumed is None else [*run.argv, "--resume"]
     start = time.perf_counter()
     if in_process:
         from torchrl_udac.cli import main
 
-        status = main(run.argv)
+        status = main(argv)
     else:
-        command = [sys.executable, "-m", "torchrl_udac.cli", *run.argv]
+        command = [sys.executable, "-m", "torchrl_udac.cli", *argv]
         if log is None:
             status = subprocess.run(command).returncode
         else:
-            with open(log, "w", encoding="utf-8") as handle:
+            with open(log, "w" if resumed is None else "a", encoding="utf-8") as handle:
                 status = subprocess.run(command, stdout=handle, stderr=subprocess.STDOUT).returncode
     wall = time.perf_counter() - start
     if status != 0:
         where = f"; its output is in {log}" if log is not None else ""
-        raise RuntimeError(f"`{run.command}` failed with exit status {status}{where}.")
-    record = {"command": run.command, "wall_time_s": wall}
+        raise RuntimeError(
+            f"`{shlex.join(['udac', *argv])}` failed with exit status {status}{where}."
+        )
+    record: dict[str, Any] = {"command": run.command, "wall_time_s": wall}
+    if resumed is not None:
+        record["resumed_at_step"] = resumed
     atomic_write_text(run.output_dir / "run.json", json.dumps(record, indent=1), parents=True)
     return wall
 
@@ -255,9 +280,13 @@ def build_report(args: argparse.Namespace, runs: Sequence[Run], figure: Path) ->
     """The Markdown report of the finished runs (missing runs are listed, not guessed)."""
     summaries = {run.output_dir: _load(run) for run in runs if run.done}
     rows: dict[str, list[dict[str, float]]] = {}
+    seeds: dict[str, list[int]] = {}
     for run in runs:
         if run.group == "main" and run.output_dir in summaries:
-            rows.setdefault(METHODS[run.method], []).append(summaries[run.output_dir]["metrics"])
+            summary = summaries[run.output_dir]
+            name = summary.get("method") or METHODS[run.method]  # a `--name` given to the run
+            rows.setdefault(name, []).append(summary["metrics"])
+            seeds.setdefault(name, []).append(run.seed)
     paper = PAPER_RISKY_NAVIGATION[TASK]
     table = results_table(
         rows,
@@ -284,10 +313,6 @@ def build_report(args: argparse.Namespace, runs: Sequence[Run], figure: Path) ->
         table.to_markdown().rstrip("\n"),
         "",
     ]
-    seeds: dict[str, list[int]] = {}
-    for run in runs:
-        if run.group == "main" and run.output_dir in summaries:
-            seeds.setdefault(METHODS[run.method], []).append(run.seed)
     if seeds:
         per_row = "; ".join(
             f"{name} {len(values)} ({', '.join(map(str, values))})"
@@ -322,10 +347,18 @@ def build_report(args: argparse.Namespace, runs: Sequence[Run], figure: Path) ->
         command = summary["run"].get("command", run.command)  # the command that ran
         wall = summary["run"].get("wall_time_s")
         wall_text = f"{wall:.1f}" if wall is not None else "-"
+        if "resumed_at_step" in summary["run"]:
+            wall_text += f" (resumed at step {summary['run']['resumed_at_step']})"
         rate = summary.get("updates_per_second")
         rate_text = f"{rate:.2f}" if rate is not None else "-"
         lines.append(f"| {run.output_dir} | `{command}` | {wall_text} | {rate_text} |")
     return "\n".join(lines) + "\n"
+
+
+def _planned(run: Run, force: bool) -> str:
+    """The command an unfinished run is started with: ``--resume`` when it continues."""
+    step = run.resume_step(force=force)
+    return run.command if step is None else f"{run.command} --resume  # from step {step}"
 
 
 def run_grid(runs: Sequence[Run], *, jobs: int, force: bool, in_process: bool) -> None:
@@ -339,8 +372,8 @@ def run_grid(runs: Sequence[Run], *, jobs: int, force: bool, in_process: bool) -
             todo.append((index, run))
     if jobs == 1:
         for index, run in todo:
-            print(f"[{index}/{len(runs)}] {run.command}", flush=True)
-            wall = execute(run, in_process=in_process)
+            print(f"[{index}/{len(runs)}] {_planned(run, force)}", flush=True)
+            wall = execute(run, in_process=in_process, force=force)
             print(f"[{index}/{len(runs)}] {wall:.1f} s", flush=True)
         return
 
@@ -352,8 +385,8 @@ def run_grid(runs: Sequence[Run], *, jobs: int, force: bool, in_process: bool) -
 
     def start(index: int, run: Run) -> float:
         log = run.output_dir / "train.log"
-        say(f"[{index}/{len(runs)}] {run.command} (output: {log})")
-        return execute(run, in_process=False, log=log)
+        say(f"[{index}/{len(runs)}] {_planned(run, force)} (output: {log})")
+        return execute(run, in_process=False, log=log, force=force)
 
     failures = []
     with ThreadPoolExecutor(max_workers=jobs) as pool:
@@ -416,7 +449,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     runs = plan_runs(args)
     if args.dry_run:
         for run in runs:
-            print(f"# kept {run.output_dir}" if run.done and not args.force else run.command)
+            done = run.done and not args.force
+            print(f"# kept {run.output_dir}" if done else _planned(run, args.force))
         print(f"# {len(runs)} runs", file=sys.stderr)
         return 0
     if not args.report_only:

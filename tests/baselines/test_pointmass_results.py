@@ -127,3 +127,43 @@ def test_jobs_run_children_with_logs(harness, datasets_root, tmp_path, capsys): 
         harness.main([*argv, "--in-process"])
     with pytest.raises(SystemExit, match="--jobs"):
         harness.main([*argv[:-4], "--jobs", "0"])
+
+
+def test_an_interrupted_run_resumes_from_its_checkpoint(harness, datasets_root, tmp_path, capsys):  # noqa: F811
+    from torchrl_udac.cli import main as udac
+
+    extra = without(TINY, "--steps", "--eval-episodes") + ["--datasets-root", datasets_root]
+    grid = ["--methods", "td3bc", "--seeds", "0", "--steps", "4", "--eval-episodes", "2",
+            "--lams", "", "--in-process", "--train-args", shlex.join([*extra, "--no-plots"])]  # fmt: skip
+    whole, cut = tmp_path / "whole", tmp_path / "cut"
+    assert harness.main(["--output", str(whole), *grid]) == 0
+    # An attempt that stopped after 2 of the 4 steps: its checkpoint, no results.
+    (planned,) = harness.plan_runs(harness.build_parser().parse_args(["--output", str(cut), *grid]))
+    argv = planned.argv
+    udac([*argv[: argv.index("--steps") + 1], "2", *argv[argv.index("--steps") + 2 :]])
+    (cut / "td3bc/seed0/results.json").unlink()
+    capsys.readouterr()
+    assert harness.main(["--output", str(cut), *grid, "--dry-run"]) == 0
+    assert capsys.readouterr().out.strip().endswith("--resume  # from step 2")
+    assert harness.main(["--output", str(cut), *grid]) == 0
+    assert "resuming" in capsys.readouterr().out
+    resumed = json.loads((cut / "td3bc/seed0/results.json").read_text())
+    uninterrupted = json.loads((whole / "td3bc/seed0/results.json").read_text())
+    assert resumed["steps"] == 4 and resumed["returns"] == uninterrupted["returns"]
+    record = json.loads((cut / "td3bc/seed0/run.json").read_text())
+    assert record["resumed_at_step"] == 2 and "--resume" not in record["command"]
+    assert "(resumed at step 2)" in (cut / "results.md").read_text()
+    # --force starts over instead.
+    assert harness.main(["--output", str(cut), *grid, "--dry-run", "--force"]) == 0
+    assert "--resume" not in capsys.readouterr().out
+
+
+def test_a_named_run_is_reported_under_its_name(harness, datasets_root, tmp_path, capsys):  # noqa: F811
+    extra = without(TINY, "--steps", "--eval-episodes") + ["--datasets-root", datasets_root]
+    extra += ["--no-plots", "--name", "TD3+BC variant"]
+    argv = ["--output", str(tmp_path), "--methods", "td3bc", "--seeds", "0", "--steps", "2",
+            "--eval-episodes", "2", "--lams", "", "--in-process", "--train-args", shlex.join(extra)]  # fmt: skip
+    assert harness.main(argv) == 0
+    report = capsys.readouterr().out
+    assert "| TD3+BC variant | " in report and "| TD3+BC | " not in report
+    assert "Seeds per measured row: TD3+BC variant 1 (0)." in report
