@@ -154,6 +154,16 @@ def test_train_resumes_from_its_checkpoint(datasets_root, tmp_path, capsys):
     assert json.loads((run / "results.json").read_text())["steps"] == 4
 
 
+def test_n_step_targets_reach_the_training_data(datasets_root, tmp_path, capsys):
+    base = ["train", *TINY, "--datasets-root", datasets_root, "--no-plots", "--eval-interval", "0"]
+    assert main([*base, "--n-step", "3", "--output-dir", str(tmp_path / "udac")]) == 0
+    line = next(x for x in capsys.readouterr().out.splitlines() if "3-step critic targets" in x)
+    assert 2.0 < float(line.split(": ")[1].split()[0]) <= 3.0  # fewer at the episodes' ends
+    assert json.loads((tmp_path / "udac" / "config.json").read_text())["n_step"] == 3
+    with pytest.raises(ValueError, match="--n-step applies to the UDAC methods"):
+        main([*base, "--method", "iql", "--n-step", "3", "--output-dir", str(tmp_path / "iql")])
+
+
 def test_errors_are_clear(datasets_root, tmp_path):
     bad = tmp_path / "bad.pt"
     bad.write_bytes(b"garbage")

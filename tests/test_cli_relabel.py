@@ -12,7 +12,7 @@ import torchrl_udac.trainers as trainers
 from tests.test_cli import TINY
 from tests.tiny_mujoco import CHEETAH_DATASET, CHEETAH_ID, write_cheetah_dataset
 from torchrl_udac.cli import _dataset_level, main
-from torchrl_udac.data import load_minari_buffer, top_return_label
+from torchrl_udac.data import STEPS_KEY, load_minari_buffer, n_step_transitions_, top_return_label
 from torchrl_udac.data.relabel_buffer import relabel_buffer
 from torchrl_udac.envs import relabel_rewards
 
@@ -56,6 +56,17 @@ def test_relabel_buffer_refuses_prepared_data(cheetah_root):
         relabel_buffer(scaled, CHEETAH_ID, "paper", seed=0)
     with pytest.raises(TypeError, match="DatasetReplayBuffer"):
         relabel_buffer(scaled.data, CHEETAH_ID, "paper", seed=0)
+    multi_step = load_minari_buffer(CHEETAH_DATASET, root=cheetah_root, n_steps=2)
+    with pytest.raises(ValueError, match="raw dataset"):
+        relabel_buffer(multi_step, CHEETAH_ID, "paper", seed=0)
+
+
+def test_relabel_buffer_sums_the_relabelled_rewards_over_n_steps(cheetah_root):
+    relabelled = relabel_rewards(_raw(cheetah_root).data, CHEETAH_ID, "paper", seed=3)
+    expected = n_step_transitions_(relabelled, 3, 0.9)
+    rb = relabel_buffer(_raw(cheetah_root), CHEETAH_ID, "paper", seed=3, n_steps=3, gamma=0.9)
+    torch.testing.assert_close(rb.data["next", "reward"], expected["next", "reward"])
+    assert torch.equal(rb.data[STEPS_KEY], expected[STEPS_KEY])
 
 
 def test_dataset_level():

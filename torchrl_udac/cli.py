@@ -95,6 +95,10 @@ class TrainConfig:
         perturbation_penalty: weight of a penalty on the perturbation network's pre-``tanh``
             output (0, the default: none, as published); see
             :class:`~torchrl_udac.objectives.DistortedActorLoss`.
+        n_step: steps of the critic's targets (1, the default: one-step, as published); ``n``
+            turns the training data into ``n``-step transitions
+            (:func:`~torchrl_udac.data.n_step_transitions_`, after the guidance labels are
+            computed). UDAC methods only.
         normalize_observations: normalise observations with the dataset's statistics.
         reward_scale: factor applied to the dataset's rewards.
         eval_episodes: episodes of the final evaluation.
@@ -148,6 +152,7 @@ class TrainConfig:
     estimator: str = "sample"
     critic_reduction: str = "min"
     perturbation_penalty: float = 0.0
+    n_step: int = 1
     normalize_observations: bool = False
     reward_scale: float = 1.0
     eval_episodes: int = 100
@@ -465,7 +470,7 @@ def _make_logger(kind: str, output_dir: Path):
 
 def _train(config: TrainConfig) -> dict[str, Any]:
     from torchrl_udac.baselines import is_baseline, make_baseline
-    from torchrl_udac.data import build_dataset, load_minari_buffer
+    from torchrl_udac.data import STEPS_KEY, build_dataset, load_minari_buffer
     from torchrl_udac.data.relabel_buffer import relabel_buffer
     from torchrl_udac.trainers import OfflineTrainer, make_udac, seed_everything
 
@@ -484,10 +489,17 @@ def _train(config: TrainConfig) -> dict[str, Any]:
     )
     env_id = config.env_id or _recipe_env(config.recipe)
     level = _dataset_level(config.dataset_id or config.recipe)
+    if baseline and config.n_step != 1:
+        raise ValueError(
+            f"--n-step applies to the UDAC methods; {method} builds its own one-step targets. "
+            "Leave --n-step at 1."
+        )
     prepare = {
         "normalize_observations": config.normalize_observations,
         "reward_scale": config.reward_scale,
         "label_fn": None if baseline else _label_fn(config),
+        "n_steps": config.n_step,
+        "gamma": config.gamma,
     }
     raw = config.reward_preset is not None
     buffer = load_minari_buffer(
@@ -507,6 +519,9 @@ def _train(config: TrainConfig) -> dict[str, Any]:
             f"{penalties} penalties drawn"
         )
     data = buffer.data
+    if config.n_step != 1:
+        steps = data[STEPS_KEY].float().mean()
+        print(f"[udac] {config.n_step}-step critic targets: {steps:.2f} steps per transition")
     obs_dim, act_dim = data["observation"].shape[-1], data["action"].shape[-1]
     space = buffer.action_space
     low = torch.as_tensor(space.low, dtype=torch.float32) if space is not None else -1.0

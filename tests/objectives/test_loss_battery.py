@@ -231,6 +231,7 @@ FLAT_NAMES = {
     "tau": "levels",
     "quantiles": "z",
     "label": "lbl",
+    "steps_to_next_obs": "n",
 }
 NESTED_NAMES = {
     "observation": ("agent", "obs"),
@@ -241,6 +242,7 @@ NESTED_NAMES = {
     "tau": ("critic", "levels"),
     "quantiles": ("critic", "z"),
     "label": ("agent", "label"),
+    "steps_to_next_obs": ("agent", "steps"),
 }
 
 
@@ -426,6 +428,21 @@ def test_target_quantiles_are_exact(flag, gamma_from, make_networks, make_batch)
         loss.set_keys(done="finished")
     target = loss.target_quantiles(data)
     expected = (REWARDS + 0.8 * (~terminated).float() * min(TARGET)).view(-1, 1).expand(6, 4)
+    torch.testing.assert_close(target, expected)
+
+
+@pytest.mark.parametrize("key", ["steps_to_next_obs", ("agent", "steps")])
+def test_multi_step_targets_discount_by_gamma_to_the_steps(key, make_networks, make_batch):
+    terminated = torch.tensor([True, False, True, False, False, True])
+    steps = torch.tensor([1, 2, 3, 1, 5, 2])
+    loss, _ = constant_critic_loss(make_networks, num_target_quantiles=4, gamma=0.8)
+    if key != "steps_to_next_obs":
+        loss.set_keys(steps_to_next_obs=key)
+    data = constant_critic_batch(make_batch, terminated)
+    data[key] = steps.view(-1, 1)
+    target = loss.target_quantiles(data)
+    discount = torch.tensor([0.8, 0.64, 0.512, 0.8, 0.32768, 0.64])
+    expected = (REWARDS + discount * (~terminated).float() * min(TARGET)).view(-1, 1).expand(6, 4)
     torch.testing.assert_close(target, expected)
 
 

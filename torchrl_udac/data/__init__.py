@@ -1,9 +1,11 @@
-"""Offline datasets: loading (Minari, D4RL), normalisation, guidance labels, and building
-datasets locally (collectors, online SAC behaviour policies, Minari writer, recipes).
+"""Offline datasets: loading (Minari, D4RL), normalisation, guidance labels, multi-step
+transitions, and building datasets locally (collectors, online SAC behaviour policies, Minari
+writer, recipes).
 
 Transitions use TorchRL's keys: "observation", "action", "episode", ("next", "observation"),
 ("next", "reward"), ("next", "terminated"), ("next", "truncated"), ("next", "done"), and, when
-known, ("next", "risky") and ("next", "penalty"); guidance labels live under "guidance_label".
+known, ("next", "risky") and ("next", "penalty"); guidance labels live under "guidance_label",
+and the steps of multi-step transitions under "steps_to_next_obs".
 """
 
 from __future__ import annotations
@@ -34,6 +36,7 @@ from torchrl_udac.data.minari import (
     minari_to_tensordict,
     prepare_transitions_,
 )
+from torchrl_udac.data.multistep import STEPS_KEY, n_step_transitions_
 from torchrl_udac.data.normalization import (
     denormalize_observations_,
     load_observation_stats,
@@ -77,6 +80,7 @@ from torchrl_udac.data.writer import (
 __all__ = [
     "GUIDANCE_LABEL_KEY",
     "RECIPES",
+    "STEPS_KEY",
     "CheckpointInfo",
     "DatasetReplayBuffer",
     "Episode",
@@ -106,6 +110,7 @@ __all__ = [
     "make_sac_critic",
     "medium_checkpoint",
     "minari_to_tensordict",
+    "n_step_transitions_",
     "no_risk_label",
     "normalize_observations_",
     "observation_norm_transform",

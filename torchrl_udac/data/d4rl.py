@@ -228,6 +228,8 @@ def load_d4rl_buffer(
     normalize_observations: bool = False,
     reward_scale: float = 1.0,
     label_fn: LabelFn | None = None,
+    n_steps: int = 1,
+    gamma: float = 0.99,
     sampler: Sampler | None = None,
     device: str | torch.device = "cpu",
 ) -> DatasetReplayBuffer:
@@ -240,7 +242,7 @@ def load_d4rl_buffer(
         batch_size: default batch size of ``sample()``.
         root: TorchRL's D4RL cache root (default: TorchRL's own, ``~/.cache/torchrl/d4rl``).
         hdf5_path: a raw D4RL HDF5 file to read instead of TorchRL's cache.
-        normalize_observations, reward_scale, label_fn, sampler, device: as in
+        normalize_observations, reward_scale, label_fn, n_steps, gamma, sampler, device: as in
             :func:`~torchrl_udac.data.minari.load_minari_buffer`.
 
     Returns:
@@ -276,6 +278,8 @@ def load_d4rl_buffer(
         label_fn=label_fn,
         reward_scale=reward_scale,
         normalize_observations=normalize_observations,
+        n_steps=n_steps,
+        gamma=gamma,
     )
     device = torch.device(device)
     return DatasetReplayBuffer(

@@ -30,6 +30,7 @@ from torchrl.data.replay_buffers.samplers import RandomSampler, Sampler
 from torchrl.data.replay_buffers.writers import ImmutableDatasetWriter
 
 from torchrl_udac.data.labels import GUIDANCE_LABEL_KEY
+from torchrl_udac.data.multistep import n_step_transitions_
 from torchrl_udac.data.normalization import (
     normalize_observations_,
     observation_norm_transform,
@@ -273,8 +274,12 @@ def prepare_transitions_(
     label_fn: LabelFn | None = None,
     reward_scale: float = 1.0,
     normalize_observations: bool = False,
+    n_steps: int = 1,
+    gamma: float = 0.99,
 ) -> TensorDictBase | None:
-    """In place, in this order: store guidance labels, scale rewards, normalise observations.
+    """In place, in this order: store guidance labels, scale rewards, normalise observations,
+    and, for ``n_steps > 1``, make ``n_steps``-step transitions discounted by ``gamma``
+    (:func:`~torchrl_udac.data.n_step_transitions_`).
 
     Labels are computed from the raw data. Returns the observation statistics
     (``TensorDict(loc, scale)``) when observations are normalised, else ``None``.
@@ -300,10 +305,12 @@ def prepare_transitions_(
         with td.unlock_():
             td.set(GUIDANCE_LABEL_KEY, labels.to(torch.int64))
     scale_rewards_(td, reward_scale)
-    if not normalize_observations:
-        return None
-    stats = observation_stats(td)
-    normalize_observations_(td, stats)
+    stats = None
+    if normalize_observations:
+        stats = observation_stats(td)
+        normalize_observations_(td, stats)
+    if n_steps != 1:
+        n_step_transitions_(td, n_steps, gamma)
     return stats
 
 
@@ -316,6 +323,8 @@ def load_minari_buffer(
     normalize_observations: bool = False,
     reward_scale: float = 1.0,
     label_fn: LabelFn | None = None,
+    n_steps: int = 1,
+    gamma: float = 0.99,
     sampler: Sampler | None = None,
     device: str | torch.device = "cpu",
     info_keys: Sequence[str] = ("risky", "penalty"),
@@ -323,8 +332,9 @@ def load_minari_buffer(
     """Load a local Minari dataset as a read-only TorchRL replay buffer.
 
     Steps, in order: read the episodes (:func:`minari_to_tensordict`), compute guidance
-    labels from the raw data, scale the rewards, normalise the observations. The transforms are
-    applied once to the memory-mapped copy (the dataset on disk is never modified).
+    labels from the raw data, scale the rewards, normalise the observations, make multi-step
+    transitions. The transforms are applied once to the memory-mapped copy (the dataset on disk
+    is never modified).
 
     Args:
         dataset_id: Minari id of a locally stored dataset.
@@ -341,6 +351,10 @@ def load_minari_buffer(
         label_fn: a labelling function (e.g. :func:`~torchrl_udac.data.labels.top_return_label`
             or ``functools.partial(no_risk_label, horizon=10)``) whose ``[N]`` integer output
             is stored under "guidance_label" (int64).
+        n_steps: steps of each transition (1: as stored); more makes ``n_steps``-step
+            transitions (:func:`~torchrl_udac.data.n_step_transitions_`) for n-step critic
+            targets, with rewards discounted by ``gamma`` (pass the critic's).
+        gamma: the discount of the multi-step reward sums.
         sampler: TorchRL sampler (default :class:`~torchrl.data.RandomSampler`).
         device: where sampled batches live. On ``"cpu"`` the storage stays memory-mapped;
             on another device the whole dataset is moved there once.
@@ -376,6 +390,8 @@ def load_minari_buffer(
         label_fn=label_fn,
         reward_scale=reward_scale,
         normalize_observations=normalize_observations,
+        n_steps=n_steps,
+        gamma=gamma,
     )
     device = torch.device(device)
     if device.type == "cpu":

@@ -16,6 +16,7 @@ from torchrl.data.replay_buffers.writers import ImmutableDatasetWriter
 
 from torchrl_udac.data.labels import GUIDANCE_LABEL_KEY
 from torchrl_udac.data.minari import DatasetReplayBuffer, LabelFn, prepare_transitions_
+from torchrl_udac.data.multistep import STEPS_KEY
 from torchrl_udac.envs import RewardRule, relabel_rewards
 
 __all__ = ["relabel_buffer"]
@@ -31,6 +32,8 @@ def relabel_buffer(
     label_fn: LabelFn | None = None,
     reward_scale: float = 1.0,
     normalize_observations: bool = False,
+    n_steps: int = 1,
+    gamma: float = 0.99,
 ) -> DatasetReplayBuffer:
     """Relabels a raw dataset buffer's rewards once, then labels, scales and normalises it.
 
@@ -45,7 +48,7 @@ def relabel_buffer(
     Keyword Args:
         seed: seed of the penalty draws (one uniform per transition, in storage order).
         level: dataset level of the preset (``"medium"``, ``"mixed"``, ``"expert"``).
-        label_fn, reward_scale, normalize_observations: as in
+        label_fn, reward_scale, normalize_observations, n_steps, gamma: as in
             :func:`~torchrl_udac.data.load_minari_buffer`, applied after the relabelling.
 
     Returns:
@@ -80,10 +83,11 @@ def relabel_buffer(
         buffer.observation_stats is not None
         or buffer.reward_scale != 1.0
         or GUIDANCE_LABEL_KEY in td.keys()
+        or STEPS_KEY in td.keys()
     ):
         raise ValueError(
             "relabel_buffer needs the raw dataset: load it without label_fn, with "
-            "reward_scale=1 and without normalize_observations, and pass those options to "
+            "reward_scale=1, without normalize_observations and n_steps, and pass those options to "
             "relabel_buffer instead (the relabelling reads raw observations and rewards)."
         )
     relabelled = relabel_rewards(td, env_name, preset, seed=seed, level=level)
@@ -92,6 +96,8 @@ def relabel_buffer(
         label_fn=label_fn,
         reward_scale=reward_scale,
         normalize_observations=normalize_observations,
+        n_steps=n_steps,
+        gamma=gamma,
     )
     device = buffer.storage.device
     storage = (

@@ -92,6 +92,11 @@ class QuantileCriticLoss(LossModule):
                 bootstrapping. Defaults to ``"terminated"``.
             tau (NestedKey): the quantile levels fed to the critic. Defaults to ``"tau"``.
             quantiles (NestedKey): the critic's output. Defaults to ``"quantiles"``.
+            steps_to_next_obs (NestedKey): optional; the steps ``m`` from the observation to
+                the next one in multi-step transitions
+                (:func:`~torchrl_udac.data.n_step_transitions_`), whose targets bootstrap with
+                ``gamma^m``. Absent, every transition is one step. Defaults to
+                ``"steps_to_next_obs"``.
         """
 
         observation: NestedKey = "observation"
@@ -101,6 +106,7 @@ class QuantileCriticLoss(LossModule):
         terminated: NestedKey = "terminated"
         tau: NestedKey = "tau"
         quantiles: NestedKey = "quantiles"
+        steps_to_next_obs: NestedKey = "steps_to_next_obs"
 
     tensor_keys: _AcceptedKeys
     default_keys = _AcceptedKeys
@@ -168,7 +174,10 @@ class QuantileCriticLoss(LossModule):
         self.value_type = value_type
 
     def target_quantiles(self, tensordict: TensorDictBase) -> torch.Tensor:
-        """``y_j = r + gamma (1 - terminated) min_k Z'_k(s', pi_target(s'); tau'_j)``: ``[..., K]``."""
+        """``y_j = r + gamma (1 - terminated) min_k Z'_k(s', pi_target(s'); tau'_j)``: ``[..., K]``.
+
+        For multi-step transitions (a ``steps_to_next_obs`` entry ``m``), ``r`` is their
+        discounted reward sum and the discount is ``gamma^m``."""
         keys = self.tensor_keys
         next_obs = get_next(tensordict, keys.observation)
         reward = get_next(tensordict, keys.reward)
@@ -186,7 +195,11 @@ class QuantileCriticLoss(LossModule):
             next_q = next_q.min(dim=-2).values
             reward = reward.reshape(*batch, 1).to(next_q.dtype).expand_as(next_q)
             terminated = terminated.reshape(*batch, 1).bool().expand_as(next_q)
-            return td0_return_estimate(self.gamma, next_q, reward, terminated)
+            steps = tensordict.get(keys.steps_to_next_obs, None)
+            gamma = self.gamma
+            if steps is not None:
+                gamma = self.gamma ** steps.reshape(*batch, 1).to(next_q.dtype).expand_as(next_q)
+            return td0_return_estimate(gamma, next_q, reward, terminated)
 
     def qvalue_loss(self, tensordict: TensorDictBase) -> tuple[torch.Tensor, dict]:
         """The quantile Huber loss summed over critics, and detached diagnostics."""

@@ -80,6 +80,9 @@ class UDACLoss(LossModule):
             tau (NestedKey): quantile levels fed to the critic. Defaults to ``"tau"``.
             quantiles (NestedKey): the critic's output. Defaults to ``"quantiles"``.
             label (NestedKey): the guidance label. Defaults to ``"guidance_label"``.
+            steps_to_next_obs (NestedKey): optional; the steps of multi-step transitions (see
+                :class:`~torchrl_udac.objectives.QuantileCriticLoss`). Defaults to
+                ``"steps_to_next_obs"``.
         """
 
         observation: NestedKey = "observation"
@@ -90,6 +93,7 @@ class UDACLoss(LossModule):
         tau: NestedKey = "tau"
         quantiles: NestedKey = "quantiles"
         label: NestedKey = "guidance_label"
+        steps_to_next_obs: NestedKey = "steps_to_next_obs"
 
     tensor_keys: _AcceptedKeys
     default_keys = _AcceptedKeys
