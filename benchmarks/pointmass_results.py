@@ -4,11 +4,12 @@ Each run is one ``udac train`` into its own folder of ``--output`` (a child proc
 ``--in-process`` to call the command line in this process). Runs that already hold a
 ``results.json`` are kept (pass ``--force`` to redo them) and a run that an interrupted attempt
 left with a checkpoint continues from it (``udac train --resume``), so an interrupted grid
-continues where it stopped. Then the script writes a Markdown report (default ``<output>/results.md``, the layout
-of ``docs/results.md``): the table of the paper (mean / median / CVaR_0.1 / violations over
-``--eval-episodes`` episodes, mean (std) over seeds), the measured rows beside the rows quoted
-from the paper, the exact command and wall time of every run, and the lambda figure (CVaR_0.1 of
-UDAC against lambda, a PNG beside the report). The report ends with the line :data:`HAND_WRITTEN`;
+continues where it stopped. Then the script writes a Markdown report (default
+``<output>/results.md``, the layout of ``docs/results.md``): the table of the paper (mean /
+median / CVaR_0.1 / violations over ``--eval-episodes`` episodes, mean (std) over seeds), the
+measured rows beside the rows quoted from the paper, the exact command and wall time of every
+run (with the step it resumed at, if it did), and the lambda figure (CVaR_0.1 of UDAC against
+lambda, a PNG beside the report). The report ends with the line :data:`HAND_WRITTEN`;
 whatever follows that line in an existing report (an analysis written by hand) is kept when the
 report is regenerated.
 
