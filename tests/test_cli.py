@@ -151,6 +151,7 @@ def test_train_resumes_from_its_checkpoint(datasets_root, tmp_path, capsys):
     main([*base, "--resume", "--no-plots", "--eval-interval", "0"])
     out = capsys.readouterr().out
     assert "resuming" in out and "at step 2" in out
+    assert "[udac] 2 steps (from step 2 to 4) in " in out  # this attempt's share
     assert json.loads((run / "results.json").read_text())["steps"] == 4
 
 

@@ -590,9 +590,13 @@ def _train(config: TrainConfig) -> dict[str, Any]:
     )
     if config.resume and checkpoint.is_file():
         print(f"[udac] resuming {checkpoint} at step {trainer.resume()}")
+    start_step = trainer.step
     run = trainer.train()
     rate = run["updates_per_second"]
-    print(f"[udac] {run['step']} steps in {run['wall_time']:.1f} s ({rate:.2f} updates/s)")
+    steps = f"{run['step']} steps"
+    if start_step:  # a resumed run: this attempt's steps, time and rate
+        steps = f"{run['step'] - start_step} steps (from step {start_step} to {run['step']})"
+    print(f"[udac] {steps} in {run['wall_time']:.1f} s ({rate:.2f} updates/s)")
     result = trainer.evaluate(config.eval_episodes, record_observations=True)
     return _finish(
         result,
