@@ -184,19 +184,21 @@ def plan_runs(args: argparse.Namespace) -> list[Run]:
     return runs
 
 
-def execute(run: Run, *, in_process: bool, log: Path | None = None, force: bool = False) -> float:
+def execute(
+    run: Run, *, in_process: bool, log: Path | None = None, resume_from: int | None = None
+) -> float:
     """Runs one ``udac train``; returns its wall time (seconds), also stored beside its results.
 
-    A run that an earlier attempt left unfinished with a checkpoint continues from it
-    (``udac train --resume``, which restores the optimisation exactly) unless ``force``; its
-    stored wall time is then that of this attempt, with the step it resumed at.
+    ``resume_from``: the step of the checkpoint an earlier, unfinished attempt left
+    (:meth:`Run.resume_step`); the run then continues from it (``udac train --resume``, which
+    restores the optimisation exactly), and its stored wall time is that of this attempt, with
+    the step it resumed at.
 
     ``log``: a file that receives the child process's output (default: this process's); a
     resumed run appends to it.
     """
     run.output_dir.mkdir(parents=True, exist_ok=True)
-    resumed = run.resume_step(force=force)
-    argv = run.argv if resumed is None else [*run.argv, "--resume"]
+    argv = run.argv if resume_from is None else [*run.argv, "--resume"]
     start = time.perf_counter()
     if in_process:
         from torchrl_udac.cli import main
@@ -207,7 +209,7 @@ def execute(run: Run, *, in_process: bool, log: Path | None = None, force: bool 
         if log is None:
             status = subprocess.run(command).returncode
         else:
-            with open(log, "w" if resumed is None else "a", encoding="utf-8") as handle:
+            with open(log, "w" if resume_from is None else "a", encoding="utf-8") as handle:
                 status = subprocess.run(command, stdout=handle, stderr=subprocess.STDOUT).returncode
     wall = time.perf_counter() - start
     if status != 0:
@@ -216,8 +218,8 @@ def execute(run: Run, *, in_process: bool, log: Path | None = None, force: bool 
             f"`{shlex.join(['udac', *argv])}` failed with exit status {status}{where}."
         )
     record: dict[str, Any] = {"command": run.command, "wall_time_s": wall}
-    if resumed is not None:
-        record["resumed_at_step"] = resumed
+    if resume_from is not None:
+        record["resumed_at_step"] = resume_from
     atomic_write_text(run.output_dir / "run.json", json.dumps(record, indent=1), parents=True)
     return wall
 
@@ -356,9 +358,9 @@ def build_report(args: argparse.Namespace, runs: Sequence[Run], figure: Path) ->
     return "\n".join(lines) + "\n"
 
 
-def _planned(run: Run, force: bool) -> str:
-    """The command an unfinished run is started with: ``--resume`` when it continues."""
-    step = run.resume_step(force=force)
+def _planned(run: Run, step: int | None) -> str:
+    """The command an unfinished run is started with: ``--resume`` when it continues from
+    ``step``."""
     return run.command if step is None else f"{run.command} --resume  # from step {step}"
 
 
@@ -373,8 +375,9 @@ def run_grid(runs: Sequence[Run], *, jobs: int, force: bool, in_process: bool) -
             todo.append((index, run))
     if jobs == 1:
         for index, run in todo:
-            print(f"[{index}/{len(runs)}] {_planned(run, force)}", flush=True)
-            wall = execute(run, in_process=in_process, force=force)
+            step = run.resume_step(force=force)
+            print(f"[{index}/{len(runs)}] {_planned(run, step)}", flush=True)
+            wall = execute(run, in_process=in_process, resume_from=step)
             print(f"[{index}/{len(runs)}] {wall:.1f} s", flush=True)
         return
 
@@ -386,8 +389,9 @@ def run_grid(runs: Sequence[Run], *, jobs: int, force: bool, in_process: bool) -
 
     def start(index: int, run: Run) -> float:
         log = run.output_dir / "train.log"
-        say(f"[{index}/{len(runs)}] {_planned(run, force)} (output: {log})")
-        return execute(run, in_process=False, log=log, force=force)
+        step = run.resume_step(force=force)
+        say(f"[{index}/{len(runs)}] {_planned(run, step)} (output: {log})")
+        return execute(run, in_process=False, log=log, resume_from=step)
 
     failures = []
     with ThreadPoolExecutor(max_workers=jobs) as pool:
@@ -451,7 +455,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.dry_run:
         for run in runs:
             done = run.done and not args.force
-            print(f"# kept {run.output_dir}" if done else _planned(run, args.force))
+            print(
+                f"# kept {run.output_dir}"
+                if done
+                else _planned(run, run.resume_step(force=args.force))
+            )
         print(f"# {len(runs)} runs", file=sys.stderr)
         return 0
     if not args.report_only:
