@@ -165,6 +165,24 @@ def test_n_step_targets_reach_the_training_data(datasets_root, tmp_path, capsys)
         main([*base, "--method", "iql", "--n-step", "3", "--output-dir", str(tmp_path / "iql")])
 
 
+def test_actor_warmup_delays_the_actor_updates(datasets_root, tmp_path):
+    run = tmp_path / "udac"
+    base = ["train", *TINY, "--datasets-root", datasets_root, "--no-plots", "--eval-interval", "0"]
+    assert main([*base, "--actor-warmup-steps", "2", "--output-dir", str(run)]) == 0
+
+    def first_step(name):
+        (path,) = run.rglob(f"train/{name}.csv")
+        return int(path.read_text().splitlines()[0].split(",")[0])
+
+    # step 1: the classifier's pre-training; steps 2 and 3: critics and behaviour model only
+    assert (first_step("loss_qvalue"), first_step("loss_actor")) == (2, 4)
+    with pytest.raises(ValueError, match="leaves no actor update in --steps 4"):
+        main([*base, "--actor-warmup-steps", "3", "--output-dir", str(tmp_path / "long")])
+    with pytest.raises(ValueError, match="--actor-warmup-steps applies to the UDAC methods"):
+        main([*base, "--method", "cql", "--actor-warmup-steps", "2",
+              "--output-dir", str(tmp_path / "cql")])  # fmt: skip
+
+
 def test_errors_are_clear(datasets_root, tmp_path):
     bad = tmp_path / "bad.pt"
     bad.write_bytes(b"garbage")

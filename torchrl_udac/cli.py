@@ -81,6 +81,9 @@ class TrainConfig:
         label: guidance labels: ``top_return``, ``no_risk`` or ``none`` (no classifier).
         label_horizon: horizon of the ``no_risk`` label.
         classifier_pretrain_steps: classifier-only steps before joint training.
+        actor_warmup_steps: steps after the classifier's pre-training that train the critics and
+            the behaviour model but not the actor (0, the default: none, as published). UDAC
+            methods only.
         critic_lr, behavior_lr, actor_lr: Adam learning rates.
         tau: soft target update rate.
         clip_grad_norm: gradient norm clipping (``None``: none).
@@ -141,6 +144,7 @@ class TrainConfig:
     label: str = "top_return"
     label_horizon: int = 10
     classifier_pretrain_steps: int = 50
+    actor_warmup_steps: int = 0
     critic_lr: float = 1e-3
     behavior_lr: float = 1e-3
     actor_lr: float = 1e-4
@@ -494,6 +498,11 @@ def _train(config: TrainConfig) -> dict[str, Any]:
             f"--n-step applies to the UDAC methods; {method} builds its own one-step targets. "
             "Leave --n-step at 1."
         )
+    if baseline and config.actor_warmup_steps:
+        raise ValueError(
+            f"--actor-warmup-steps applies to the UDAC methods; {method} has its own schedule. "
+            "Leave --actor-warmup-steps at 0."
+        )
     prepare = {
         "normalize_observations": config.normalize_observations,
         "reward_scale": config.reward_scale,
@@ -538,12 +547,20 @@ def _train(config: TrainConfig) -> dict[str, Any]:
         }
     else:
         model_kwargs = config.model_kwargs()
+        pretrain = (
+            0 if config.label == "none" else min(config.classifier_pretrain_steps, config.steps)
+        )
+        if config.actor_warmup_steps and pretrain + config.actor_warmup_steps >= config.steps:
+            raise ValueError(
+                f"--actor-warmup-steps {config.actor_warmup_steps} (after {pretrain} classifier "
+                f"pre-training steps) leaves no actor update in --steps {config.steps}; use fewer "
+                "warm-up steps or more steps."
+            )
         _, _, loss = make_udac(obs_dim, act_dim, low, high, **model_kwargs)
         loss = loss.to(config.device)
         method_kwargs = {
-            "classifier_pretrain_steps": (
-                0 if config.label == "none" else min(config.classifier_pretrain_steps, config.steps)
-            ),
+            "classifier_pretrain_steps": pretrain,
+            "actor_warmup_steps": config.actor_warmup_steps,
             "critic_lr": config.critic_lr,
             "behavior_lr": config.behavior_lr,
             "actor_lr": config.actor_lr,

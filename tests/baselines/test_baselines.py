@@ -162,6 +162,10 @@ def test_stepper_and_trainer_errors_are_clear():
         OfflineTrainer(
             **algo.trainer_kwargs(), replay_buffer=None, total_steps=2, classifier_pretrain_steps=1
         )
+    with pytest.raises(ValueError, match="leave them at their defaults"):
+        OfflineTrainer(
+            **algo.trainer_kwargs(), replay_buffer=None, total_steps=2, actor_warmup_steps=1
+        )
 
 
 def test_method_names_and_udac_variants():

@@ -91,6 +91,23 @@ def test_classifier_pretraining_changes_only_the_classifier():
     assert changed and all("classifier" in k for k in changed), changed
 
 
+def test_actor_warmup_trains_everything_but_the_actor_then_the_actor():
+    trainer = tiny_trainer(3, classifier_pretrain_steps=1, actor_warmup_steps=2)
+    loss, stepper = trainer.loss, trainer.stepper
+    before = {k: v.detach().clone() for k, v in loss.named_parameters()}
+    out = trainer.train()
+    assert "loss_actor" not in out["metrics"] and "loss_qvalue" in out["metrics"]
+    changed = {k for k, v in loss.named_parameters() if not torch.equal(v, before[k])}
+    assert not any("perturbation" in k for k in changed), changed
+    for part in ("qvalue_network", "noise_predictor", "classifier"):
+        assert any(part in k for k in changed), part
+    assert not stepper.actor_frozen  # step 4 is the actor's first
+    frozen = {k: v.detach().clone() for k, v in loss.named_parameters() if "perturbation" in k}
+    out = stepper.step(None, tiny_dataset(8))
+    assert "loss_actor" in out.keys()
+    assert all(not torch.equal(v, frozen[k]) for k, v in loss.named_parameters() if k in frozen)
+
+
 def test_pretraining_needs_a_classifier_and_labels():
     with pytest.raises(ValueError, match="guidance classifier"):
         tiny_trainer(3, classifier_pretrain_steps=1, model={"num_classes": None})
@@ -116,6 +133,8 @@ def test_bad_arguments_raise_clear_errors():
         tiny_trainer(2, eval_interval=1)
     with pytest.raises(ValueError, match="tau"):
         tiny_trainer(2, tau=0.0)
+    with pytest.raises(ValueError, match="actor_warmup_steps must be a non-negative integer"):
+        tiny_trainer(2, actor_warmup_steps=-1)
 
 
 def test_logger_receives_train_scalars(tmp_path):

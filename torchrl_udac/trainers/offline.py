@@ -103,6 +103,7 @@ class OfflineTrainer:
     Keyword Args:
         total_steps (int): gradient steps of the run, classifier pre-training included.
         classifier_pretrain_steps (int): classifier-only steps first. Defaults to 0.
+        actor_warmup_steps (int): then steps without the actor's update. Defaults to 0.
         critic_lr, behavior_lr, actor_lr, tau, clip_grad_norm: see :class:`UDACStepper`.
         seed (int, optional): seeds torch, NumPy and ``random`` when a run starts from step 0.
         device: where batches are moved before the step. Defaults to ``"cpu"``.
@@ -125,7 +126,8 @@ class OfflineTrainer:
             ``last_output`` and ``state_dict()``/``load_state_dict()`` with ``"steps_done"`` and
             ``"optimizers"`` entries, as :class:`UDACStepper` does; the UDAC step's own
             arguments (learning rates, ``tau``, ``clip_grad_norm``,
-            ``classifier_pretrain_steps``) are then not used and must keep their defaults.
+            ``classifier_pretrain_steps``, ``actor_warmup_steps``) are then not used and must
+            keep their defaults.
         policy (module, optional): the evaluated policy. Defaults to ``loss.actor_network``.
 
     Examples:
@@ -151,6 +153,7 @@ class OfflineTrainer:
         *,
         total_steps: int,
         classifier_pretrain_steps: int = 0,
+        actor_warmup_steps: int = 0,
         critic_lr: float = 1e-3,
         behavior_lr: float = 1e-3,
         actor_lr: float = 1e-4,
@@ -201,11 +204,13 @@ class OfflineTrainer:
                 tau=tau,
                 clip_grad_norm=clip_grad_norm,
                 classifier_pretrain_steps=classifier_pretrain_steps,
+                actor_warmup_steps=actor_warmup_steps,
             )
-        elif classifier_pretrain_steps or clip_grad_norm is not None:
+        elif classifier_pretrain_steps or actor_warmup_steps or clip_grad_norm is not None:
             raise ValueError(
-                "classifier_pretrain_steps and clip_grad_norm configure the UDAC step; with a "
-                "stepper given, configure the stepper itself and leave them at their defaults."
+                "classifier_pretrain_steps, actor_warmup_steps and clip_grad_norm configure the "
+                "UDAC step; with a stepper given, configure the stepper itself and leave them at "
+                "their defaults."
             )
         self.stepper = stepper
         self._policy = policy

@@ -67,6 +67,9 @@ class UDACStepper(OptimizerStateMixin, OptimizationStepper):
     target critics and target perturbation network. So targets move exactly once per gradient
     step. The first ``classifier_pretrain_steps`` calls are classifier-only steps (the
     paper's pre-training of the guidance classifier): nothing else, targets included, changes.
+    The next ``actor_warmup_steps`` calls (0 by default, as published) are full steps without
+    the actor's: the critics learn the value of the initial perturbation of behaviour samples
+    before the actor follows them.
 
     Args:
         loss (UDACLoss): the loss module (its networks are the ones optimised).
@@ -80,6 +83,8 @@ class UDACStepper(OptimizerStateMixin, OptimizationStepper):
         clip_grad_norm (float, optional): clip each network's gradient norm to this value.
         classifier_pretrain_steps (int): classifier-only steps before joint training.
             Defaults to 0.
+        actor_warmup_steps (int): steps after the pre-training that leave the perturbation
+            network as it is (no ``loss_actor``, no actor gradient). Defaults to 0.
 
     Examples:
         >>> from torchrl_udac.trainers.builder import make_udac
@@ -105,6 +110,7 @@ class UDACStepper(OptimizerStateMixin, OptimizationStepper):
         tau: float = 0.005,
         clip_grad_norm: float | None = None,
         classifier_pretrain_steps: int = 0,
+        actor_warmup_steps: int = 0,
     ) -> None:
         for name, value in (("critic_lr", critic_lr), ("behavior_lr", behavior_lr)):
             if not value > 0:
@@ -115,14 +121,12 @@ class UDACStepper(OptimizerStateMixin, OptimizationStepper):
             raise ValueError(f"tau must lie in (0, 1], got {tau}.")
         if clip_grad_norm is not None and not clip_grad_norm > 0:
             raise ValueError(f"clip_grad_norm must be positive or None, got {clip_grad_norm}.")
-        if (
-            int(classifier_pretrain_steps) != classifier_pretrain_steps
-            or classifier_pretrain_steps < 0
+        for name, value in (
+            ("classifier_pretrain_steps", classifier_pretrain_steps),
+            ("actor_warmup_steps", actor_warmup_steps),
         ):
-            raise ValueError(
-                f"classifier_pretrain_steps must be a non-negative integer, got "
-                f"{classifier_pretrain_steps}."
-            )
+            if int(value) != value or value < 0:
+                raise ValueError(f"{name} must be a non-negative integer, got {value}.")
         behavior_loss = loss.behavior_loss
         if classifier_pretrain_steps and not behavior_loss.has_classifier:
             raise ValueError(
@@ -133,6 +137,7 @@ class UDACStepper(OptimizerStateMixin, OptimizationStepper):
         self.tau = float(tau)
         self.clip_grad_norm = clip_grad_norm
         self.classifier_pretrain_steps = int(classifier_pretrain_steps)
+        self.actor_warmup_steps = int(actor_warmup_steps)
         self.steps_done = 0
         #: The metrics of the latest step.
         self.last_output: TensorDictBase = TensorDict({}, batch_size=[])
@@ -157,6 +162,11 @@ class UDACStepper(OptimizerStateMixin, OptimizationStepper):
     def pretraining(self) -> bool:
         """Whether the next step is a classifier-only pre-training step."""
         return self.steps_done < self.classifier_pretrain_steps
+
+    @property
+    def actor_frozen(self) -> bool:
+        """Whether the next step leaves the actor as it is (pre-training or actor warm-up)."""
+        return self.steps_done < self.classifier_pretrain_steps + self.actor_warmup_steps
 
     def _apply(self, name: str, value: torch.Tensor) -> torch.Tensor:
         optimizer = self.optimizers[name]
@@ -208,9 +218,10 @@ class UDACStepper(OptimizerStateMixin, OptimizationStepper):
             out["grad_norm_classifier"] = self._apply("classifier", value)
             out["loss_classifier"] = value.detach()
             out.update({k: v.detach() for k, v in meta.items()})
-        actor = self.loss.actor_objective(sub_batch)
-        out["grad_norm_actor"] = self._apply("actor", actor["loss_actor"])
-        out.update({f"actor_{k}" if k in out else k: v.detach() for k, v in actor.items()})
+        if not self.actor_frozen:
+            actor = self.loss.actor_objective(sub_batch)
+            out["grad_norm_actor"] = self._apply("actor", actor["loss_actor"])
+            out.update({f"actor_{k}" if k in out else k: v.detach() for k, v in actor.items()})
         self.target_updater.step()
         self.steps_done += 1
         self.last_output = TensorDict(out, batch_size=[])
