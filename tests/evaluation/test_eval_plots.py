@@ -86,6 +86,26 @@ def test_trajectories_figure_and_overwrite(tmp_path):
         plot_trajectories(paths, tmp_path / "bad.png", bounds=(1.0, 0.0), **kwargs)
 
 
+def test_a_long_title_stays_inside_the_figure(tmp_path, monkeypatch):
+    from torchrl_udac.evaluation import plots
+
+    drawn = []
+    save = plots.atomic_save_figure
+    monkeypatch.setattr(plots, "atomic_save_figure", lambda f, p: (drawn.append(f), save(f, p)))
+    title = "UDAC + 10-step targets + pre-tanh penalty 0.01 on torchrl_udac/RiskyPointMass-v0"
+    paths = [np.linspace([0.9, 0.9], [0.1, 0.1], 10)]
+    kwargs = {"risky_center": (0.5, 0.5), "risky_radius": 0.3, "goal": (0.1, 0.1)}
+    plot_trajectories(paths, tmp_path / "t.png", bounds=(0.0, 1.0), title=title, **kwargs)
+    plot_return_histogram(np.linspace(-10, 0, 20), tmp_path / "h.png", title=title)
+    for figure in drawn:
+        renderer = figure.canvas.get_renderer()
+        figure.draw(renderer)
+        text = figure.axes[0].title
+        box = text.get_window_extent(renderer)
+        assert 0 <= box.x0 and box.x1 <= figure.bbox.x1, (box, figure.bbox)
+        assert text.get_text().replace("\n", " ") == title  # wrapped, not shortened
+
+
 def test_xy_trajectories_from_an_evaluation():
     result = evaluate_policy(
         LineEnv(goal=2.0), mode_policy(), num_episodes=2, record_observations=True

@@ -10,6 +10,7 @@ from __future__ import annotations
 import csv
 import math
 import os
+import textwrap
 from collections.abc import Mapping, Sequence
 from typing import Any
 
@@ -43,6 +44,12 @@ def _new_figure(width: float, height: float) -> Any:
     figure = Figure(figsize=(width, height), dpi=100, layout="constrained")
     FigureCanvasAgg(figure)
     return figure
+
+
+def _fit_title(text: str, figure: Any) -> str:
+    """``text`` wrapped into lines that fit the figure's width (about 10 characters per inch of
+    the default title font), so that a long run name is not cut at the figure's edges."""
+    return "\n".join(textwrap.wrap(text, max(20, int(figure.get_figwidth() * 10)))) or text
 
 
 def _to_numpy(value: Any) -> np.ndarray:
@@ -221,7 +228,7 @@ def plot_learning_curves(
     if drawn == 0:
         raise ValueError(f"no record holds both {step_key!r} and any of {keys}: nothing to plot.")
     if title:
-        figure.suptitle(title)
+        figure.suptitle(_fit_title(title, figure))
     atomic_save_figure(figure, path)
     return os.fspath(path)
 
@@ -268,7 +275,7 @@ def plot_return_histogram(
     ax.set_xlabel("episode return")
     ax.set_ylabel("episodes")
     ax.legend(fontsize="small")
-    ax.set_title(title or f"{array.size} episodes")
+    ax.set_title(_fit_title(title or f"{array.size} episodes", figure))
     atomic_save_figure(figure, path)
     return os.fspath(path)
 
@@ -350,6 +357,6 @@ def plot_trajectories(
     ax.set_xlabel("x")
     ax.set_ylabel("y")
     ax.legend(fontsize="small", loc="upper right")
-    ax.set_title(title or f"{len(paths)} evaluation trajectories")
+    ax.set_title(_fit_title(title or f"{len(paths)} evaluation trajectories", figure))
     atomic_save_figure(figure, path)
     return os.fspath(path)
