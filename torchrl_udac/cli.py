@@ -20,7 +20,7 @@ import io
 import json
 import os
 import sys
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass, fields
 from functools import partial
 from pathlib import Path
@@ -31,7 +31,7 @@ import torch
 from torchrl_udac._atomic import atomic_write_text
 from torchrl_udac.flags import add_dataclass_flags, optional
 
-__all__ = ["DEFAULT_STEPS", "TrainConfig", "build_parser", "load_trained", "main"]
+__all__ = ["DEFAULT_STEPS", "TrainConfig", "build_parser", "evaluation_env", "load_trained", "main"]
 
 #: Default gradient steps of ``udac train``. The prior work trains 10 000 steps of batch 256 on
 #: Risky PointMass. A default UDAC step (twin IQN critics of width 64 with 32 x 32 quantile pairs,
@@ -676,24 +676,32 @@ def load_trained(
     return policy, loss, payload
 
 
-def _evaluate(args: argparse.Namespace) -> dict[str, Any]:
+def evaluation_env(payload: Mapping[str, Any], *, device: str | torch.device = "cpu"):
+    """The evaluation environment of a ``udac train`` checkpoint (the ``payload`` that
+    :func:`load_trained` returns), built as the run built it: same task, reward preset, batch of
+    environments and observation normalisation. ``udac evaluate`` uses it."""
     from tensordict import TensorDict
 
+    extra, config = payload["extra"], payload["config"]
+    stats = extra.get("observation_stats")
+    stats = None if stats is None else TensorDict(stats, batch_size=[])
+    return _make_eval_env(
+        extra["env_id"],
+        config.get("reward_preset"),
+        str(device),
+        stats,
+        config.get("eval_num_envs", 1),
+        extra.get("reward_level", "medium"),
+    )
+
+
+def _evaluate(args: argparse.Namespace) -> dict[str, Any]:
     from torchrl_udac.evaluation import evaluate_policy
 
     path = Path(args.checkpoint)
     actor, _, payload = load_trained(path, device=args.device, guidance_scale=args.guidance_scale)
     extra, config = payload["extra"], payload["config"]
-    stats = extra.get("observation_stats")
-    stats = None if stats is None else TensorDict(stats, batch_size=[])
-    env = _make_eval_env(
-        extra["env_id"],
-        config.get("reward_preset"),
-        args.device,
-        stats,
-        config.get("eval_num_envs", 1),
-        extra.get("reward_level", "medium"),
-    )
+    env = evaluation_env(payload, device=args.device)
     seed = args.seed if args.seed is not None else config.get("eval_seed", 0)
     result = evaluate_policy(
         env,
