@@ -135,6 +135,8 @@ def test_bad_arguments_raise_clear_errors():
         tiny_trainer(2, tau=0.0)
     with pytest.raises(ValueError, match="actor_warmup_steps must be a non-negative integer"):
         tiny_trainer(2, actor_warmup_steps=-1)
+    with pytest.raises(ValueError, match=r"actor_warmup_steps \(1 \+ 2\) cannot exceed"):
+        tiny_trainer(2, classifier_pretrain_steps=1, actor_warmup_steps=2)
 
 
 def test_logger_receives_train_scalars(tmp_path):

@@ -183,6 +183,11 @@ class OfflineTrainer:
                 f"classifier_pretrain_steps ({classifier_pretrain_steps}) cannot exceed "
                 f"total_steps ({total_steps})."
             )
+        if classifier_pretrain_steps + actor_warmup_steps > total_steps:
+            raise ValueError(
+                f"classifier_pretrain_steps + actor_warmup_steps ({classifier_pretrain_steps} + "
+                f"{actor_warmup_steps}) cannot exceed total_steps ({total_steps})."
+            )
         for name, value in (
             ("log_interval", log_interval),
             ("eval_interval", eval_interval),
