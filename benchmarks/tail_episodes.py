@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -117,9 +116,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         notes.append(f"{path}: {episodes} episodes, seed {seed}.")
         if repeats and results.is_file():
             recorded = json.loads(results.read_text())["returns"]
-            same = len(recorded) == result.num_episodes and all(
-                math.isclose(a, b, rel_tol=1e-6, abs_tol=1e-6)
-                for a, b in zip(recorded, result.returns.tolist())
+            same = len(recorded) == result.num_episodes and np.allclose(
+                recorded, result.returns, rtol=1e-6, atol=1e-6
             )
             notes[-1] += f" The returns {'equal' if same else 'differ from'} those of {results}."
     print("\n".join([*lines, "", *notes]))

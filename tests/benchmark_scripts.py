@@ -1,4 +1,5 @@
-"""Imports a script of ``benchmarks/`` as a module, for the tests of its functions."""
+"""Imports a script of ``benchmarks/`` as a module, for the tests of its functions, and trains the
+tiny ``udac train`` runs whose checkpoints those scripts read."""
 
 from __future__ import annotations
 
@@ -10,6 +11,17 @@ from pathlib import Path
 from types import ModuleType
 
 BENCHMARKS = Path(__file__).resolve().parents[1] / "benchmarks"
+
+
+def tiny_checkpoint(datasets_root: str, output_dir: Path, *flags: str) -> str:
+    """Trains a tiny ``udac train`` run (``tests.test_cli.TINY``, figures off) on the tiny dataset
+    into ``output_dir``, with ``flags`` added; returns its checkpoint's path."""
+    from tests.test_cli import TINY
+    from torchrl_udac.cli import main
+
+    argv = ["train", *TINY, "--datasets-root", datasets_root, "--output-dir", str(output_dir)]
+    assert main([*argv, "--no-plots", *flags]) == 0
+    return str(Path(output_dir) / "checkpoint.pt")
 
 
 @contextmanager

@@ -5,9 +5,9 @@ from __future__ import annotations
 import pytest
 import torch
 
-from tests.benchmark_scripts import imported_benchmark
-from tests.test_cli import TINY, datasets_root  # noqa: F401  (the tiny dataset fixture)
-from torchrl_udac.cli import load_trained, main
+from tests.benchmark_scripts import imported_benchmark, tiny_checkpoint
+from tests.test_cli import datasets_root  # noqa: F401  (the tiny dataset fixture)
+from torchrl_udac.cli import load_trained
 from torchrl_udac.trainers import make_udac
 
 
@@ -59,10 +59,8 @@ def test_first_step_above_reads_the_log(script, tmp_path):
 
 def test_reads_a_trained_checkpoint(script, datasets_root, tmp_path, capsys):  # noqa: F811
     run = tmp_path / "run"
-    argv = ["train", *TINY, "--datasets-root", datasets_root, "--output-dir", str(run)]
-    assert main([*argv, "--no-plots", "--lam", "0.5"]) == 0
+    checkpoint = tiny_checkpoint(datasets_root, run, "--lam", "0.5")
     capsys.readouterr()
-    checkpoint = str(run / "checkpoint.pt")
     assert script.main([checkpoint, "--states", "5", "--datasets-root", datasets_root]) == 0
     rows = [r for r in capsys.readouterr().out.splitlines() if r.startswith(f"| {run} |")]
     assert len(rows) == 1 and rows[0].split(" | ")[1] == "0.5"
@@ -73,9 +71,8 @@ def test_reads_a_trained_checkpoint(script, datasets_root, tmp_path, capsys):  #
     assert payload["step"] == 4 and actor.lam == 0.5
     for name, value in loss.state_dict().items():
         assert torch.equal(value, payload["loss"][name]), name
-    baseline = tmp_path / "td3bc"
-    main([*argv[:-1], str(baseline), "--no-plots", "--method", "td3bc"])
+    baseline = tiny_checkpoint(datasets_root, tmp_path / "td3bc", "--method", "td3bc")
     with pytest.raises(SystemExit, match="td3bc checkpoint"):
-        script.main([str(baseline / "checkpoint.pt"), "--datasets-root", datasets_root])
+        script.main([baseline, "--datasets-root", datasets_root])
     with pytest.raises(ValueError, match="applies to UDAC"):
-        load_trained(baseline / "checkpoint.pt", guidance_scale=2.0)
+        load_trained(baseline, guidance_scale=2.0)

@@ -8,9 +8,8 @@ import numpy as np
 import pytest
 import torch
 
-from tests.benchmark_scripts import imported_benchmark
-from tests.test_cli import TINY, datasets_root  # noqa: F401  (the tiny dataset fixture)
-from torchrl_udac.cli import main
+from tests.benchmark_scripts import imported_benchmark, tiny_checkpoint
+from tests.test_cli import datasets_root  # noqa: F401  (the tiny dataset fixture)
 from torchrl_udac.envs.risky_pointmass import RiskyPointMassEnv
 
 
@@ -62,11 +61,8 @@ def test_positions_are_checked(script):
 
 
 def test_reads_a_trained_checkpoint(script, datasets_root, tmp_path, capsys):  # noqa: F811
-    run = tmp_path / "run"
-    argv = ["train", *TINY, "--datasets-root", datasets_root, "--output-dir", str(run)]
-    assert main([*argv, "--no-plots"]) == 0
+    checkpoint = tiny_checkpoint(datasets_root, tmp_path / "run")
     capsys.readouterr()
-    checkpoint = str(run / "checkpoint.pt")
     flags = ["--positions", "0,0;0.9,0.9", "--rollouts", "3", "--horizon", "4", "--levels", "10"]
     assert script.main([checkpoint, *flags]) == 0
     rows = [r for r in capsys.readouterr().out.splitlines() if r.startswith(f"| {checkpoint} |")]
@@ -77,7 +73,6 @@ def test_reads_a_trained_checkpoint(script, datasets_root, tmp_path, capsys):  #
         assert figures[1] < 0 and figures[3] <= figures[1] and 1 <= figures[4] <= 4
     with pytest.raises(SystemExit, match="levels"):
         script.main([checkpoint, "--levels", "5"])
-    baseline = tmp_path / "td3bc"
-    main([*argv[:-1], str(baseline), "--no-plots", "--method", "td3bc"])
+    baseline = tiny_checkpoint(datasets_root, tmp_path / "td3bc", "--method", "td3bc")
     with pytest.raises(SystemExit, match="td3bc checkpoint"):
-        script.main([str(baseline / "checkpoint.pt")])
+        script.main([baseline])

@@ -5,9 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from tests.benchmark_scripts import imported_benchmark
-from tests.test_cli import TINY, datasets_root  # noqa: F401  (the tiny dataset fixture)
-from torchrl_udac.cli import main
+from tests.benchmark_scripts import imported_benchmark, tiny_checkpoint
+from tests.test_cli import datasets_root  # noqa: F401  (the tiny dataset fixture)
 from torchrl_udac.evaluation import EvaluationResult
 
 
@@ -52,11 +51,8 @@ def test_tail_rows_of_a_known_evaluation(script):
 
 
 def test_repeats_a_trained_run_evaluation(script, datasets_root, tmp_path, capsys):  # noqa: F811
-    run = tmp_path / "run"
-    argv = ["train", *TINY, "--datasets-root", datasets_root, "--output-dir", str(run)]
-    assert main([*argv, "--no-plots"]) == 0
+    checkpoint = tiny_checkpoint(datasets_root, tmp_path / "run")
     capsys.readouterr()
-    checkpoint = str(run / "checkpoint.pt")
     assert script.main([checkpoint, "--alpha", "0.5"]) == 0
     out = capsys.readouterr().out
     rows = [r for r in out.splitlines() if r.startswith(f"| {checkpoint} |")]
@@ -67,7 +63,6 @@ def test_repeats_a_trained_run_evaluation(script, datasets_root, tmp_path, capsy
     assert "3 episodes, seed 12345." in out and "The returns" not in out  # not the run's
     with pytest.raises(SystemExit):
         script.main([checkpoint, "--alpha", "0"])
-    normalised = tmp_path / "normalised"
-    main([*argv[:-1], str(normalised), "--no-plots", "--normalize-observations"])
+    normalised = tiny_checkpoint(datasets_root, tmp_path / "normalised", "--normalize-observations")
     with pytest.raises(SystemExit):
-        script.main([str(normalised / "checkpoint.pt")])
+        script.main([normalised])

@@ -178,12 +178,7 @@ class OfflineTrainer:
     ) -> None:
         if int(total_steps) != total_steps or total_steps < 0:
             raise ValueError(f"total_steps must be a non-negative integer, got {total_steps}.")
-        if classifier_pretrain_steps > total_steps:
-            raise ValueError(
-                f"classifier_pretrain_steps ({classifier_pretrain_steps}) cannot exceed "
-                f"total_steps ({total_steps})."
-            )
-        if classifier_pretrain_steps + actor_warmup_steps > total_steps:
+        if classifier_pretrain_steps + max(actor_warmup_steps, 0) > total_steps:
             raise ValueError(
                 f"classifier_pretrain_steps + actor_warmup_steps ({classifier_pretrain_steps} + "
                 f"{actor_warmup_steps}) cannot exceed total_steps ({total_steps})."
