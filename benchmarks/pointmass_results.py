@@ -23,8 +23,9 @@ Usage::
 
 ``--dry-run`` prints the commands (``# kept`` for a finished run) and runs nothing;
 ``--lams ""`` skips the lambda ablation.
-``--jobs N`` runs N child processes at a time (each with ``--threads`` torch threads; on two
-cores, ``--jobs 2 --threads 1``), each writing its output to ``train.log`` in its folder. The UDAC
+Every child process writes its output to ``train.log`` in its run's folder (one run at a time
+also shows it on the console). ``--jobs N`` runs N child processes at a time (each with
+``--threads`` torch threads; on two cores, ``--jobs 2 --threads 1``). The UDAC
 rows are guided (``--guidance-scale`` is passed to ``udac`` and ``udac-neutral``;
 ``udac-noguidance`` samples with scale 0 whatever the flag), and the lambda ablation trains ``udac`` at each lambda (the main
 ``udac`` runs are reused for the lambda they were trained with).
@@ -45,7 +46,7 @@ from collections.abc import Sequence
 from concurrent.futures import ThreadPoolExecutor, as_completed
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, BinaryIO
 
 import numpy as np
 
@@ -185,7 +186,12 @@ def plan_runs(args: argparse.Namespace) -> list[Run]:
 
 
 def execute(
-    run: Run, *, in_process: bool, log: Path | None = None, resume_from: int | None = None
+    run: Run,
+    *,
+    in_process: bool,
+    log: Path | None = None,
+    echo: bool = False,
+    resume_from: int | None = None,
 ) -> float:
     """Runs one ``udac train``; returns its wall time (seconds), also stored beside its results.
 
@@ -194,8 +200,8 @@ def execute(
     restores the optimisation exactly), and its stored wall time is that of this attempt, with
     the step it resumed at.
 
-    ``log``: a file that receives the child process's output (default: this process's); a
-    resumed run appends to it.
+    ``log``: a file that receives the child process's output; a resumed run appends to it.
+    ``echo``: also copy that output to this process's (one run at a time).
     """
     run.output_dir.mkdir(parents=True, exist_ok=True)
     argv = run.argv if resume_from is None else [*run.argv, "--resume"]
@@ -209,8 +215,8 @@ def execute(
         if log is None:
             status = subprocess.run(command).returncode
         else:
-            with open(log, "w" if resume_from is None else "a", encoding="utf-8") as handle:
-                status = subprocess.run(command, stdout=handle, stderr=subprocess.STDOUT).returncode
+            with open(log, "ab" if resume_from is not None else "wb") as handle:
+                status = _run_logged(command, handle, echo=echo)
     wall = time.perf_counter() - start
     if status != 0:
         where = f"; its output is in {log}" if log is not None else ""
@@ -358,6 +364,26 @@ def build_report(args: argparse.Namespace, runs: Sequence[Run], figure: Path) ->
     return "\n".join(lines) + "\n"
 
 
+def _run_logged(command: list[str], handle: BinaryIO, *, echo: bool) -> int:
+    """Runs ``command`` with its output (stdout and stderr) written to ``handle`` and, with
+    ``echo``, to this process's stdout as well; returns its exit status."""
+    if not echo:
+        return subprocess.run(command, stdout=handle, stderr=subprocess.STDOUT).returncode
+    with subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT) as child:
+        assert child.stdout is not None
+        sys.stdout.flush()
+        console = getattr(sys.stdout, "buffer", None)  # a text-only stdout gets decoded text
+        for chunk in iter(lambda: child.stdout.read1(1 << 16), b""):
+            handle.write(chunk)
+            handle.flush()
+            if console is None:
+                sys.stdout.write(chunk.decode(errors="replace"))
+            else:
+                console.write(chunk)
+            sys.stdout.flush()
+    return child.returncode
+
+
 def _planned(run: Run, step: int | None) -> str:
     """The command an unfinished run is started with: ``--resume`` when it continues from
     ``step``."""
@@ -376,8 +402,10 @@ def run_grid(runs: Sequence[Run], *, jobs: int, force: bool, in_process: bool) -
     if jobs == 1:
         for index, run in todo:
             step = run.resume_step(force=force)
-            print(f"[{index}/{len(runs)}] {_planned(run, step)}", flush=True)
-            wall = execute(run, in_process=in_process, resume_from=step)
+            log = None if in_process else run.output_dir / "train.log"
+            where = "" if log is None else f" (output also in {log})"
+            print(f"[{index}/{len(runs)}] {_planned(run, step)}{where}", flush=True)
+            wall = execute(run, in_process=in_process, log=log, echo=True, resume_from=step)
             print(f"[{index}/{len(runs)}] {wall:.1f} s", flush=True)
         return
 

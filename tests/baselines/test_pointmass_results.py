@@ -129,6 +129,18 @@ def test_jobs_run_children_with_logs(harness, datasets_root, tmp_path, capsys): 
         harness.main([*argv[:-4], "--jobs", "0"])
 
 
+def test_one_job_also_logs_to_train_log(harness, datasets_root, tmp_path, capfd):  # noqa: F811
+    extra = without(TINY, "--steps", "--eval-episodes") + ["--datasets-root", datasets_root]
+    argv = ["--output", str(tmp_path), "--methods", "td3bc", "--seeds", "0", "--steps", "2",
+            "--eval-episodes", "2", "--lams", "", "--train-args", shlex.join([*extra, "--no-plots"])]  # fmt: skip
+    assert harness.main(argv) == 0
+    printed = capfd.readouterr().out
+    log = (tmp_path / "td3bc" / "seed0" / "train.log").read_text()
+    assert f"(output also in {tmp_path / 'td3bc' / 'seed0' / 'train.log'})" in printed
+    table = next(line for line in log.splitlines() if "CVaR_0.1" in line)  # the child's table
+    assert table in printed.splitlines()
+
+
 def test_an_interrupted_run_resumes_from_its_checkpoint(harness, datasets_root, tmp_path, capsys):  # noqa: F811
     from torchrl_udac.cli import main as udac
 
