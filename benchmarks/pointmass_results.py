@@ -93,6 +93,11 @@ class Run:
         return shlex.join(["udac", *self.argv])
 
     @property
+    def log_file(self) -> Path:
+        """Where a child process's output goes."""
+        return self.output_dir / "train.log"
+
+    @property
     def results_file(self) -> Path:
         return self.output_dir / "results.json"
 
@@ -189,7 +194,6 @@ def execute(
     run: Run,
     *,
     in_process: bool,
-    log: Path | None = None,
     echo: bool = False,
     resume_from: int | None = None,
 ) -> float:
@@ -200,8 +204,8 @@ def execute(
     restores the optimisation exactly), and its stored wall time is that of this attempt, with
     the step it resumed at.
 
-    ``log``: a file that receives the child process's output; a resumed run appends to it.
-    ``echo``: also copy that output to this process's (one run at a time).
+    A child process writes its output to :attr:`Run.log_file` (a resumed run appends to it);
+    ``echo`` also copies it to this process's (one run at a time).
     """
     run.output_dir.mkdir(parents=True, exist_ok=True)
     argv = run.argv if resume_from is None else [*run.argv, "--resume"]
@@ -212,14 +216,11 @@ def execute(
         status = main(argv)
     else:
         command = [sys.executable, "-m", "torchrl_udac.cli", *argv]
-        if log is None:
-            status = subprocess.run(command).returncode
-        else:
-            with open(log, "ab" if resume_from is not None else "wb") as handle:
-                status = _run_logged(command, handle, echo=echo)
+        with open(run.log_file, "ab" if resume_from is not None else "wb") as handle:
+            status = _run_logged(command, handle, echo=echo)
     wall = time.perf_counter() - start
     if status != 0:
-        where = f"; its output is in {log}" if log is not None else ""
+        where = "" if in_process else f"; its output is in {run.log_file}"
         raise RuntimeError(
             f"`{shlex.join(['udac', *argv])}` failed with exit status {status}{where}."
         )
@@ -402,10 +403,9 @@ def run_grid(runs: Sequence[Run], *, jobs: int, force: bool, in_process: bool) -
     if jobs == 1:
         for index, run in todo:
             step = run.resume_step(force=force)
-            log = None if in_process else run.output_dir / "train.log"
-            where = "" if log is None else f" (output also in {log})"
+            where = "" if in_process else f" (output also in {run.log_file})"
             print(f"[{index}/{len(runs)}] {_planned(run, step)}{where}", flush=True)
-            wall = execute(run, in_process=in_process, log=log, echo=True, resume_from=step)
+            wall = execute(run, in_process=in_process, echo=True, resume_from=step)
             print(f"[{index}/{len(runs)}] {wall:.1f} s", flush=True)
         return
 
@@ -416,10 +416,9 @@ def run_grid(runs: Sequence[Run], *, jobs: int, force: bool, in_process: bool) -
             print(line, flush=True)
 
     def start(index: int, run: Run) -> float:
-        log = run.output_dir / "train.log"
         step = run.resume_step(force=force)
-        say(f"[{index}/{len(runs)}] {_planned(run, step)} (output: {log})")
-        return execute(run, in_process=False, log=log, resume_from=step)
+        say(f"[{index}/{len(runs)}] {_planned(run, step)} (output: {run.log_file})")
+        return execute(run, in_process=False, resume_from=step)
 
     failures = []
     with ThreadPoolExecutor(max_workers=jobs) as pool:
