@@ -18,10 +18,18 @@ bounds what is left out), and prints, per position:
 A calibrated critic reads what its policy gets; one still far from its fixed point reads
 returns of a smaller magnitude than its policy's.
 
+``--grid N`` adds a second table: whether the actor finds its critic's best action. At each
+position, with the behaviour action ``beta`` of the evaluation's (deterministic) chain, it prints
+the critic's CVaR_0.1 at ``beta``, at the actor's action, and at the best of the actions the actor
+can reach, ``clip(beta + lambda a_max d)`` for ``d`` on an ``N``-point grid of ``[-1, 1]`` per
+action dimension. An actor at its critic's best action and a policy that does poorly from there
+point at the critic, not at the actor's optimisation.
+
 Usage::
 
     python benchmarks/critic_calibration.py runs/pointmass/udac/seed*/checkpoint.pt \\
-        [--positions "0,0;0.2,0.8;0.9,0.9"] [--rollouts 100] [--horizon 500] [--deterministic]
+        [--positions "0,0;0.2,0.8;0.9,0.9"] [--rollouts 100] [--horizon 500] [--deterministic] \\
+        [--grid 41]
 """
 
 from __future__ import annotations
@@ -126,6 +134,52 @@ def critic_estimates(objective, observation: torch.Tensor, action: torch.Tensor,
     return (quantiles * neutral).sum(-1), (quantiles * tail).sum(-1)
 
 
+def best_reachable_action(
+    actor,
+    objective,
+    observation: torch.Tensor,
+    behavior_action: torch.Tensor,
+    points: int,
+    levels: int,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Per state (``[n, obs_dim]``, with its behaviour action ``[n, act_dim]``): the action of
+    highest critic CVaR_0.1 among ``actor.shift(beta, d)`` for ``d`` on a ``points``-point grid of
+    ``[-1, 1]`` per action dimension (``points ** act_dim`` candidates), and that CVaR_0.1."""
+    n, act_dim = behavior_action.shape
+    axis = torch.linspace(-1.0, 1.0, points)
+    directions = torch.cartesian_prod(*[axis] * act_dim).reshape(-1, act_dim)
+    candidates = actor.shift(behavior_action.unsqueeze(1), directions.unsqueeze(0))
+    flat = candidates.reshape(-1, act_dim)
+    states = observation.unsqueeze(1).expand(n, len(directions), -1).reshape(len(flat), -1)
+    _, tail = critic_estimates(objective, states, flat, levels)
+    best = tail.reshape(n, -1).max(-1)
+    return candidates[torch.arange(n), best.indices], best.values
+
+
+def _action(action: torch.Tensor) -> str:
+    return "(" + ", ".join(f"{v:.3f}" for v in action.tolist()) + ")"
+
+
+def best_action_rows(path: str, actor, objective, positions, points: int, levels: int) -> list[str]:
+    """The ``--grid`` table's rows of one checkpoint."""
+    observation = torch.as_tensor(
+        np.stack([RiskyPointMassEnv().reset(options={"position": p})[0] for p in positions])
+    )
+    with torch.no_grad():
+        beta = actor.sample_behavior(observation, deterministic=True)
+        action = actor.perturb(observation, beta)
+    best, best_tail = best_reachable_action(actor, objective, observation, beta, points, levels)
+    _, tails = critic_estimates(
+        objective, observation.repeat(2, 1), torch.cat([beta, action]), levels
+    )
+    return [
+        f"| {path} | ({x:g}, {y:g}) | {_action(beta[k])} | {float(tails[k]):.2f} | "
+        f"{_action(action[k])} | {float(tails[len(positions) + k]):.2f} | "
+        f"{_action(best[k])} | {float(best_tail[k]):.2f} |"
+        for k, (x, y) in enumerate(positions)
+    ]
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("checkpoints", nargs="+", help="checkpoint.pt files of `udac train`")
@@ -135,6 +189,12 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--levels", type=int, default=100, help="quantile levels of the critic")
     parser.add_argument("--deterministic", action="store_true", help="the evaluation's chain")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument(
+        "--grid",
+        type=int,
+        default=0,
+        help="grid points per action dimension for the best-action table (0: no table)",
+    )
     return parser
 
 
@@ -144,6 +204,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     for name in ("rollouts", "horizon", "levels"):
         if getattr(args, name) < 1:
             raise SystemExit(f"--{name} must be positive, got {getattr(args, name)}.")
+    if args.grid == 1 or args.grid < 0:
+        raise SystemExit(f"--grid takes 0 (no table) or at least 2 points, got {args.grid}.")
     if args.levels < 1 / ALPHA:
         raise SystemExit(f"--levels must be at least {int(1 / ALPHA)} to read a CVaR_{ALPHA}.")
     print(
@@ -151,6 +213,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         "| return CVaR_0.1 | steps |"
     )
     print("|---|---|---|---|---|---|---|")
+    best_rows = []
     for path in args.checkpoints:
         actor, loss, payload = load_trained(path)
         extra, config = payload["extra"], payload["config"]
@@ -189,6 +252,17 @@ def main(argv: Sequence[str] | None = None) -> int:
                 f"{returns.mean():.2f} | {float(tail[rows].mean()):.2f} | "
                 f"{cvar(returns, ALPHA):.2f} | {out['lengths'][rows].mean():.1f} |"
             )
+        if args.grid:
+            best_rows += best_action_rows(
+                path, actor, loss.actor_objective, positions, args.grid, args.levels
+            )
+    if args.grid:
+        print(
+            "\n| checkpoint | position | behaviour action | critic CVaR_0.1 | policy action "
+            "| critic CVaR_0.1 | best reachable action | critic CVaR_0.1 |"
+        )
+        print("|---|---|---|---|---|---|---|---|")
+        print("\n".join(best_rows))
     return 0
 
 
