@@ -160,11 +160,11 @@ def _action(action: torch.Tensor) -> str:
     return "(" + ", ".join(f"{v:.3f}" for v in action.tolist()) + ")"
 
 
-def best_action_rows(path: str, actor, objective, positions, points: int, levels: int) -> list[str]:
-    """The ``--grid`` table's rows of one checkpoint."""
-    observation = torch.as_tensor(
-        np.stack([RiskyPointMassEnv().reset(options={"position": p})[0] for p in positions])
-    )
+def best_action_rows(
+    path: str, actor, objective, observation: torch.Tensor, positions, points: int, levels: int
+) -> list[str]:
+    """The ``--grid`` table's rows of one checkpoint, at ``observation`` (one start state per
+    position)."""
     with torch.no_grad():
         beta = actor.sample_behavior(observation, deterministic=True)
         action = actor.perturb(observation, beta)
@@ -253,8 +253,9 @@ def main(argv: Sequence[str] | None = None) -> int:
                 f"{cvar(returns, ALPHA):.2f} | {out['lengths'][rows].mean():.1f} |"
             )
         if args.grid:
+            starts = torch.as_tensor(out["obs"][:: args.rollouts], dtype=torch.float32)
             best_rows += best_action_rows(
-                path, actor, loss.actor_objective, positions, args.grid, args.levels
+                path, actor, loss.actor_objective, starts, positions, args.grid, args.levels
             )
     if args.grid:
         print(
