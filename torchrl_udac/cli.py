@@ -98,6 +98,11 @@ class TrainConfig:
         perturbation_penalty: weight of a penalty on the perturbation network's pre-``tanh``
             output (0, the default: none, as published); see
             :class:`~torchrl_udac.objectives.DistortedActorLoss`.
+        conservative_weight: weight of CODAC's conservative term on the quantile critics (0, the
+            default: none, as published); see
+            :class:`~torchrl_udac.objectives.QuantileCriticLoss`. UDAC methods only.
+        conservative_actions: uniform actions, and as many policy actions, per sample in that
+            term.
         n_step: steps of the critic's targets (1, the default: one-step, as published); ``n``
             turns the training data into ``n``-step transitions
             (:func:`~torchrl_udac.data.n_step_transitions_`, after the guidance labels are
@@ -156,6 +161,8 @@ class TrainConfig:
     estimator: str = "sample"
     critic_reduction: str = "min"
     perturbation_penalty: float = 0.0
+    conservative_weight: float = 0.0
+    conservative_actions: int = 10
     n_step: int = 1
     normalize_observations: bool = False
     reward_scale: float = 1.0
@@ -220,6 +227,8 @@ class TrainConfig:
             "estimator": self.estimator,
             "critic_reduction": self.critic_reduction,
             "perturbation_penalty": self.perturbation_penalty,
+            "conservative_weight": self.conservative_weight,
+            "num_conservative_actions": self.conservative_actions,
             "num_quantiles": self.num_quantiles,
             "num_target_quantiles": self.num_quantiles,
             "gamma": self.gamma,
@@ -497,6 +506,11 @@ def _train(config: TrainConfig) -> dict[str, Any]:
         raise ValueError(
             f"--n-step applies to the UDAC methods; {method} builds its own one-step targets. "
             "Leave --n-step at 1."
+        )
+    if baseline and config.conservative_weight:
+        raise ValueError(
+            f"--conservative-weight applies to the UDAC methods; {method} is not UDAC's quantile "
+            "critic (CQL has its own term). Leave --conservative-weight at 0."
         )
     if baseline and config.actor_warmup_steps:
         raise ValueError(

@@ -21,7 +21,7 @@ from torchrl_udac.objectives._common import (
     next_key,
     share_behavior_with_target,
 )
-from torchrl_udac.objectives.functional import quantile_huber_loss
+from torchrl_udac.objectives.functional import conservative_gap, quantile_huber_loss
 
 __all__ = ["QuantileCriticLoss"]
 
@@ -38,6 +38,19 @@ class QuantileCriticLoss(LossModule):
     :func:`~torchrl_udac.objectives.quantile_huber_loss` of its quantiles ``Z_k(s, a; tau_i)``
     against them. ``loss_qvalue`` is the sum over critics.
 
+    With ``conservative_weight > 0`` (not in the paper, off by default) the critics are also made
+    conservative as in CODAC (Ma et al., 2021, https://arxiv.org/abs/2107.06106): each pays
+    ``conservative_weight`` times :func:`~torchrl_udac.objectives.functional.conservative_gap`,
+    CQL(H)'s soft maximum over sampled actions minus the dataset action, at every level
+    ``tau_i``. The sampled actions are ``num_conservative_actions`` uniform actions in the
+    behaviour model's bounds and as many actions of the current policy at ``s`` (fresh behaviour
+    samples, perturbed without gradient). The term reads the first
+    ``num_conservative_quantiles`` of the ``N`` levels ``tau_i`` (they are independent uniform
+    draws, so these are a uniform draw too): each sampled action costs a critic evaluation per
+    level, so this bounds the term's cost. The output then holds ``loss_conservative`` (the sum
+    over critics, gradient to the critics only; minimise it with ``loss_qvalue``) and
+    ``conservative_gap`` (the gap's mean over samples and critics, detached).
+
     Args:
         actor_network (PerturbationActor): the policy (behaviour model and perturbation).
         qvalue_network (TensorDictModule): a quantile critic reading ``(observation, action, tau)``
@@ -50,6 +63,13 @@ class QuantileCriticLoss(LossModule):
         kappa (float): Huber threshold. Defaults to 1.
         gamma (float): discount. Defaults to 0.99.
         reduction (str): ``"mean"`` (default), ``"sum"`` or ``"none"`` (per sample).
+        conservative_weight (float): weight of the conservative term (``>= 0``). Defaults to 0
+            (none, as published).
+        num_conservative_actions (int): uniform actions, and policy actions, per sample in the
+            conservative term. Defaults to 10, as CQL's ``num_random``.
+        num_conservative_quantiles (int): levels of the conservative term (at most
+            ``num_quantiles`` are used). Defaults to 8.
+        conservative_temperature (float): the soft maximum's temperature. Defaults to 1.
 
     Target parameters for the critics and the perturbation network are created here, so
     ``SoftUpdate(loss, tau=0.005)`` works as with TorchRL's losses.
@@ -111,7 +131,7 @@ class QuantileCriticLoss(LossModule):
     tensor_keys: _AcceptedKeys
     default_keys = _AcceptedKeys
     default_value_estimator = ValueEstimators.TD0
-    out_keys = ["loss_qvalue", "quantile_mean", "target_quantile_mean", "td_error"]
+    _conservative_keys = ["loss_conservative", "conservative_gap"]
 
     actor_network: PerturbationActor
     qvalue_network: TensorDictModule
@@ -130,10 +150,28 @@ class QuantileCriticLoss(LossModule):
         kappa: float = 1.0,
         gamma: float = 0.99,
         reduction: str = "mean",
+        conservative_weight: float = 0.0,
+        num_conservative_actions: int = 10,
+        num_conservative_quantiles: int = 8,
+        conservative_temperature: float = 1.0,
     ) -> None:
         super().__init__()
         if num_quantiles < 1 or num_target_quantiles < 1:
             raise ValueError("num_quantiles and num_target_quantiles must be at least 1.")
+        if conservative_weight < 0:
+            raise ValueError(
+                f"conservative_weight must be >= 0 (0 turns the term off), got "
+                f"{conservative_weight}."
+            )
+        if num_conservative_actions < 1 or num_conservative_quantiles < 1:
+            raise ValueError(
+                "num_conservative_actions and num_conservative_quantiles must be at least 1, got "
+                f"{num_conservative_actions} and {num_conservative_quantiles}."
+            )
+        if conservative_temperature <= 0:
+            raise ValueError(
+                f"conservative_temperature must be positive, got {conservative_temperature}."
+            )
         if kappa <= 0:
             raise ValueError(f"kappa must be positive, got {kappa}.")
         if not 0.0 <= gamma <= 1.0:
@@ -146,6 +184,15 @@ class QuantileCriticLoss(LossModule):
         self.kappa = float(kappa)
         self.gamma = float(gamma)
         self.reduction = check_reduction(reduction)
+        self.conservative_weight = float(conservative_weight)
+        self.num_conservative_actions = int(num_conservative_actions)
+        self.num_conservative_quantiles = int(num_conservative_quantiles)
+        self.conservative_temperature = float(conservative_temperature)
+
+    @property
+    def out_keys(self):
+        keys = ["loss_qvalue", "quantile_mean", "target_quantile_mean", "td_error"]
+        return keys + (self._conservative_keys if self.conservative_weight > 0 else [])
 
     @property
     def in_keys(self):
@@ -201,8 +248,47 @@ class QuantileCriticLoss(LossModule):
                 gamma = self.gamma ** steps.reshape(*batch, 1).to(next_q.dtype).expand_as(next_q)
             return td0_return_estimate(gamma, next_q, reward, terminated)
 
+    def conservative_actions(self, observation: torch.Tensor) -> torch.Tensor:
+        """The conservative term's actions at ``observation`` ``[..., obs]``: ``[2 M, ..., act]``.
+
+        The first ``M = num_conservative_actions`` are uniform in the behaviour model's bounds,
+        the last ``M`` the current policy's (fresh behaviour samples, perturbed), both without
+        gradient."""
+        behavior = self.actor_network.behavior
+        low, high = behavior.action_low, behavior.action_high
+        num = self.num_conservative_actions
+        obs = observation.expand(num, *observation.shape)
+        with torch.no_grad():
+            uniform = low + (high - low) * torch.rand(
+                *obs.shape[:-1], low.shape[-1], device=obs.device, dtype=low.dtype
+            )
+            beta = self.actor_network.sample_behavior(obs)
+            policy = self.actor_network.perturb(obs, beta)
+        return torch.cat([uniform, policy], dim=0)
+
+    def conservative_loss(
+        self, observation: torch.Tensor, tau: torch.Tensor, quantiles: torch.Tensor
+    ) -> torch.Tensor:
+        """The conservative gap of each critic, ``[..., num_critics]``, at the first
+        ``num_conservative_quantiles`` levels of ``tau`` ``[..., N]`` and of the data action's
+        ``quantiles`` ``[..., num_critics, N]``."""
+        levels = min(self.num_conservative_quantiles, tau.shape[-1])
+        tau, quantiles = tau[..., :levels], quantiles[..., :levels]
+        actions = self.conservative_actions(observation)  # [2 M, ..., act]
+        num, batch = actions.shape[0], observation.shape[:-1]
+
+        def flat(x: torch.Tensor) -> torch.Tensor:  # [2 M, ..., d] -> [2 M * prod(...), d]
+            return x.expand(num, *x.shape[-(len(batch) + 1) :]).reshape(-1, x.shape[-1])
+
+        sampled = evaluate_quantiles(
+            self.qvalue_network, self.tensor_keys, flat(observation), flat(actions), flat(tau)
+        )
+        sampled = sampled.reshape(num, *batch, *sampled.shape[-2:])  # [2 M, ..., E, levels]
+        return conservative_gap(quantiles, sampled, self.conservative_temperature)
+
     def qvalue_loss(self, tensordict: TensorDictBase) -> tuple[torch.Tensor, dict]:
-        """The quantile Huber loss summed over critics, and detached diagnostics."""
+        """The quantile Huber loss summed over critics, and detached diagnostics (and, with a
+        conservative weight, ``loss_conservative`` among them, with its gradient)."""
         keys = self.tensor_keys
         obs = get_key(tensordict, keys.observation)
         action = get_key(tensordict, keys.action)
@@ -223,6 +309,12 @@ class QuantileCriticLoss(LossModule):
             "target_quantile_mean": target.mean(),
             "td_error": (target.mean(-1, keepdim=True) - quantiles.detach().mean(-1)).abs().mean(),
         }
+        if self.conservative_weight > 0:
+            gap = self.conservative_loss(obs, tau, quantiles)
+            metadata["loss_conservative"] = self._reduce_loss(
+                self.conservative_weight * gap.sum(-1), reduction=self.reduction
+            )
+            metadata["conservative_gap"] = gap.detach().mean()
         return self._reduce_loss(loss, reduction=self.reduction), metadata
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:

@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import math
+
 import torch
 
-__all__ = ["REDUCTIONS", "huber", "quantile_huber_loss"]
+__all__ = ["REDUCTIONS", "conservative_gap", "huber", "quantile_huber_loss"]
 
 REDUCTIONS = ("mean", "sum", "none")
 
@@ -70,3 +72,46 @@ def quantile_huber_loss(
     if reduction == "sum":
         return loss.sum()
     return loss
+
+
+def conservative_gap(
+    data_quantiles: torch.Tensor,
+    sampled_quantiles: torch.Tensor,
+    temperature: float = 1.0,
+) -> torch.Tensor:
+    """The conservative gap of CQL(H) (Kumar et al., 2020) per quantile level, as in CODAC.
+
+    CODAC (Ma et al., 2021, https://arxiv.org/abs/2107.06106) makes a quantile critic
+    conservative with CQL's regulariser applied to every quantile level ``tau_i``:
+    ``T log (1 / M) sum_m exp(Z(s, a_m; tau_i) / T) - Z(s, a; tau_i)``, a soft maximum over ``M``
+    sampled actions ``a_m`` minus the dataset action ``a``, averaged over the levels. Minimising
+    it pushes the quantiles down at the sampled actions, most at those the critic ranks highest,
+    and up at the data's action. It is zero when every sampled action reads as the data's, and
+    at least ``mean_m Z(s, a_m) - Z(s, a)`` (Jensen).
+
+    Args:
+        data_quantiles (Tensor): ``Z(s, a; tau)`` at the dataset actions, shape ``[..., N]``.
+        sampled_quantiles (Tensor): ``Z(s, a_m; tau)`` at the same levels, ``[M, ..., N]``.
+        temperature (float): ``T > 0``. Defaults to 1.
+
+    Returns:
+        the gap per sample, shape ``[...]``.
+
+    Examples:
+        >>> data = torch.zeros(1, 2)
+        >>> sampled = torch.tensor([[[0.0, 1.0]], [[0.0, 1.0]]])  # two actions, two levels
+        >>> conservative_gap(data, sampled)  # level 0: 0; level 1: log(e) - 0 = 1; mean 0.5
+        tensor([0.5000])
+    """
+    if temperature <= 0:
+        raise ValueError(f"temperature must be positive, got {temperature}.")
+    if sampled_quantiles.shape[1:] != data_quantiles.shape:
+        raise ValueError(
+            "sampled_quantiles must be [M, ..., N] over data_quantiles' [..., N], got "
+            f"{tuple(sampled_quantiles.shape)} and {tuple(data_quantiles.shape)}."
+        )
+    num = sampled_quantiles.shape[0]
+    soft_max = temperature * (
+        torch.logsumexp(sampled_quantiles / temperature, dim=0) - math.log(num)
+    )
+    return (soft_max - data_quantiles).mean(-1)

@@ -41,7 +41,9 @@ class UDACLoss(LossModule):
         classifier (GuidanceClassifier, optional): defaults to the behaviour model's classifier.
         distortion, distortion_params, num_tau_samples, estimator, critic_reduction,
         behavior_grad: see :class:`DistortedActorLoss`.
-        num_quantiles, num_target_quantiles, kappa, gamma: see :class:`QuantileCriticLoss`.
+        num_quantiles, num_target_quantiles, kappa, gamma, conservative_weight,
+        num_conservative_actions, num_conservative_quantiles, conservative_temperature: see :class:`QuantileCriticLoss`
+        (a conservative weight adds ``loss_conservative``, the critics' own, to the output).
         reduction (str): ``"mean"`` (default), ``"sum"`` or ``"none"``.
 
     Examples:
@@ -120,6 +122,10 @@ class UDACLoss(LossModule):
         num_target_quantiles: int = 32,
         kappa: float = 1.0,
         gamma: float = 0.99,
+        conservative_weight: float = 0.0,
+        num_conservative_actions: int = 10,
+        num_conservative_quantiles: int = 8,
+        conservative_temperature: float = 1.0,
         reduction: str = "mean",
     ) -> None:
         super().__init__()
@@ -130,6 +136,10 @@ class UDACLoss(LossModule):
             num_target_quantiles=num_target_quantiles,
             kappa=kappa,
             gamma=gamma,
+            conservative_weight=conservative_weight,
+            num_conservative_actions=num_conservative_actions,
+            num_conservative_quantiles=num_conservative_quantiles,
+            conservative_temperature=conservative_temperature,
             reduction=reduction,
         )
         self.behavior_loss = GuidedDiffusionBCLoss(

@@ -44,6 +44,8 @@ def make_udac(
     critic_reduction: str = "min",
     behavior_grad: bool = False,
     perturbation_penalty: float = 0.0,
+    conservative_weight: float = 0.0,
+    num_conservative_actions: int = 10,
 ) -> tuple[PerturbationActor, torch.nn.Module, UDACLoss]:
     """Builds UDAC's actor, twin quantile critic and :class:`~torchrl_udac.objectives.UDACLoss`.
 
@@ -82,8 +84,9 @@ def make_udac(
         distortion_params: its parameters; defaults to ``{"alpha": 0.1}`` for CVaR.
         num_tau_samples, estimator, critic_reduction, behavior_grad, perturbation_penalty: see
             :class:`~torchrl_udac.objectives.DistortedActorLoss`.
-        num_quantiles, num_target_quantiles, gamma: see
-            :class:`~torchrl_udac.objectives.QuantileCriticLoss`.
+        num_quantiles, num_target_quantiles, gamma, conservative_weight,
+            num_conservative_actions: see :class:`~torchrl_udac.objectives.QuantileCriticLoss`
+            (``conservative_weight`` 0, the default, as published).
 
     Returns:
         ``(actor, critic, loss)``.
@@ -150,5 +153,7 @@ def make_udac(
         num_quantiles=num_quantiles,
         num_target_quantiles=num_target_quantiles,
         gamma=gamma,
+        conservative_weight=conservative_weight,
+        num_conservative_actions=num_conservative_actions,
     )
     return actor, critic, loss

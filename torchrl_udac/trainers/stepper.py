@@ -60,7 +60,8 @@ class UDACStepper(OptimizerStateMixin, OptimizationStepper):
     """UDAC's gradient step: critics, then diffusion model and classifier, then the actor.
 
     One call of :meth:`step` on a sampled batch does, in order: an Adam step of the twin
-    quantile critics on ``loss_qvalue``; an Adam step of the diffusion model on
+    quantile critics on ``loss_qvalue`` (plus ``loss_conservative`` when the critic loss has a
+    conservative weight); an Adam step of the diffusion model on
     ``loss_diffusion`` and of the guidance classifier on ``loss_classifier`` (when the loss has a
     classifier and the batch has labels); an Adam step of the perturbation network on
     ``loss_actor``, computed with the critics just updated; then ``SoftUpdate(loss, tau)`` of the
@@ -202,7 +203,10 @@ class UDACStepper(OptimizerStateMixin, OptimizationStepper):
             self.last_output = TensorDict(out, batch_size=[])
             return self.last_output
         critic = self.loss.critic_loss(sub_batch)
-        out["grad_norm_qvalue"] = self._apply("qvalue", critic["loss_qvalue"])
+        critic_value = critic["loss_qvalue"]
+        if "loss_conservative" in critic.keys():
+            critic_value = critic_value + critic["loss_conservative"]
+        out["grad_norm_qvalue"] = self._apply("qvalue", critic_value)
         out.update({k: v.detach() for k, v in critic.items()})
         behavior_loss = self.loss.behavior_loss
         diffusion, noisy = behavior_loss.diffusion_loss(sub_batch)
