@@ -101,8 +101,8 @@ class TrainConfig:
         conservative_weight: weight of CODAC's conservative term on the quantile critics (0, the
             default: none, as published); see
             :class:`~torchrl_udac.objectives.QuantileCriticLoss`. UDAC methods only.
-        conservative_actions: uniform actions, and as many policy actions, per sample in that
-            term.
+        conservative_actions: uniform actions per sample in that term (beside one action of the
+            current policy).
         n_step: steps of the critic's targets (1, the default: one-step, as published); ``n``
             turns the training data into ``n``-step transitions
             (:func:`~torchrl_udac.data.n_step_transitions_`, after the guidance labels are

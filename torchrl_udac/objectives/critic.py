@@ -43,13 +43,26 @@ class QuantileCriticLoss(LossModule):
     ``conservative_weight`` times :func:`~torchrl_udac.objectives.functional.conservative_gap`,
     CQL(H)'s soft maximum over sampled actions minus the dataset action, at every level
     ``tau_i``. The sampled actions are ``num_conservative_actions`` uniform actions in the
-    behaviour model's bounds and as many actions of the current policy at ``s`` (fresh behaviour
-    samples, perturbed without gradient). The term reads the first
-    ``num_conservative_quantiles`` of the ``N`` levels ``tau_i`` (they are independent uniform
-    draws, so these are a uniform draw too): each sampled action costs a critic evaluation per
-    level, so this bounds the term's cost. The output then holds ``loss_conservative`` (the sum
-    over critics, gradient to the critics only; minimise it with ``loss_qvalue``) and
-    ``conservative_gap`` (the gap's mean over samples and critics, detached).
+    behaviour model's bounds and ``num_policy_actions`` actions of the current policy at ``s``
+    (fresh behaviour samples, perturbed, without gradient; each costs a diffusion chain). The
+    term reads the first ``num_conservative_quantiles`` of the ``N`` levels ``tau_i`` (they are
+    independent uniform draws, so these are a uniform draw too): each sampled action costs a
+    critic evaluation per level, so this bounds the term's cost.
+
+    On a quantile critic the term shifts quantile levels. Its gradient is ``-conservative_weight``
+    on the data action's quantiles and ``+conservative_weight``, shared by softmax weight, on the
+    sampled actions', per unit of level, beside the quantile loss's ``P(y < Z) - tau``. So where
+    TD errors exceed ``kappa`` (the loss is linear there) and the critic tells the data action
+    from the sampled ones, it learns at the data action the quantile at level
+    ``tau + conservative_weight`` of the return instead of ``tau``, and at a sampled action of
+    softmax share ``p`` the one at ``tau - conservative_weight p``. Levels without such a
+    quantile (``tau + conservative_weight >= 1`` at the data action) are held only by the
+    critic's generalisation, so a weight of 1 holds none. Useful weights are a fraction of the
+    levels the actor reads (CVaR_0.1 reads ``tau < 0.1``).
+
+    The output then holds ``loss_conservative`` (the sum over critics, gradient to the critics
+    only; minimise it with ``loss_qvalue``) and ``conservative_gap`` (the gap's mean over
+    samples and critics, detached).
 
     Args:
         actor_network (PerturbationActor): the policy (behaviour model and perturbation).
@@ -63,10 +76,12 @@ class QuantileCriticLoss(LossModule):
         kappa (float): Huber threshold. Defaults to 1.
         gamma (float): discount. Defaults to 0.99.
         reduction (str): ``"mean"`` (default), ``"sum"`` or ``"none"`` (per sample).
-        conservative_weight (float): weight of the conservative term (``>= 0``). Defaults to 0
-            (none, as published).
-        num_conservative_actions (int): uniform actions, and policy actions, per sample in the
-            conservative term. Defaults to 10, as CQL's ``num_random``.
+        conservative_weight (float): weight of the conservative term, in ``[0, 1)``. Defaults
+            to 0 (none, as published).
+        num_conservative_actions (int): uniform actions per sample in the conservative term.
+            Defaults to 10, as CQL's ``num_random``.
+        num_policy_actions (int): actions of the current policy per sample in the conservative
+            term (``>= 0``). Defaults to 1.
         num_conservative_quantiles (int): levels of the conservative term (at most
             ``num_quantiles`` are used). Defaults to 8.
         conservative_temperature (float): the soft maximum's temperature. Defaults to 1.
@@ -152,17 +167,20 @@ class QuantileCriticLoss(LossModule):
         reduction: str = "mean",
         conservative_weight: float = 0.0,
         num_conservative_actions: int = 10,
+        num_policy_actions: int = 1,
         num_conservative_quantiles: int = 8,
         conservative_temperature: float = 1.0,
     ) -> None:
         super().__init__()
         if num_quantiles < 1 or num_target_quantiles < 1:
             raise ValueError("num_quantiles and num_target_quantiles must be at least 1.")
-        if conservative_weight < 0:
+        if not 0 <= conservative_weight < 1:
             raise ValueError(
-                f"conservative_weight must be >= 0 (0 turns the term off), got "
-                f"{conservative_weight}."
+                "conservative_weight must lie in [0, 1) (0 turns the term off; from 1 on the data "
+                f"action's quantiles grow without bound), got {conservative_weight}."
             )
+        if num_policy_actions < 0:
+            raise ValueError(f"num_policy_actions must be >= 0, got {num_policy_actions}.")
         if num_conservative_actions < 1 or num_conservative_quantiles < 1:
             raise ValueError(
                 "num_conservative_actions and num_conservative_quantiles must be at least 1, got "
@@ -187,6 +205,7 @@ class QuantileCriticLoss(LossModule):
         self.conservative_weight = float(conservative_weight)
         self.num_conservative_actions = int(num_conservative_actions)
         self.num_conservative_quantiles = int(num_conservative_quantiles)
+        self.num_policy_actions = int(num_policy_actions)
         self.conservative_temperature = float(conservative_temperature)
 
     @property
@@ -249,21 +268,26 @@ class QuantileCriticLoss(LossModule):
             return td0_return_estimate(gamma, next_q, reward, terminated)
 
     def conservative_actions(self, observation: torch.Tensor) -> torch.Tensor:
-        """The conservative term's actions at ``observation`` ``[..., obs]``: ``[2 M, ..., act]``.
+        """The conservative term's actions at ``observation`` ``[..., obs]``: ``[M + P, ..., act]``.
 
         The first ``M = num_conservative_actions`` are uniform in the behaviour model's bounds,
-        the last ``M`` the current policy's (fresh behaviour samples, perturbed), both without
-        gradient."""
+        the last ``P = num_policy_actions`` the current policy's (fresh behaviour samples,
+        perturbed), all without gradient."""
         behavior = self.actor_network.behavior
         low, high = behavior.action_low, behavior.action_high
-        num = self.num_conservative_actions
-        obs = observation.expand(num, *observation.shape)
+        batch = observation.shape[:-1]
         with torch.no_grad():
             uniform = low + (high - low) * torch.rand(
-                *obs.shape[:-1], low.shape[-1], device=obs.device, dtype=low.dtype
+                self.num_conservative_actions,
+                *batch,
+                low.shape[-1],
+                device=observation.device,
+                dtype=low.dtype,
             )
-            beta = self.actor_network.sample_behavior(obs)
-            policy = self.actor_network.perturb(obs, beta)
+            if not self.num_policy_actions:
+                return uniform
+            obs = observation.expand(self.num_policy_actions, *observation.shape)
+            policy = self.actor_network.perturb(obs, self.actor_network.sample_behavior(obs))
         return torch.cat([uniform, policy], dim=0)
 
     def conservative_loss(
@@ -274,16 +298,16 @@ class QuantileCriticLoss(LossModule):
         ``quantiles`` ``[..., num_critics, N]``."""
         levels = min(self.num_conservative_quantiles, tau.shape[-1])
         tau, quantiles = tau[..., :levels], quantiles[..., :levels]
-        actions = self.conservative_actions(observation)  # [2 M, ..., act]
+        actions = self.conservative_actions(observation)  # [M + P, ..., act]
         num, batch = actions.shape[0], observation.shape[:-1]
 
-        def flat(x: torch.Tensor) -> torch.Tensor:  # [2 M, ..., d] -> [2 M * prod(...), d]
+        def flat(x: torch.Tensor) -> torch.Tensor:  # [M + P, ..., d] -> [(M + P) * prod(...), d]
             return x.expand(num, *x.shape[-(len(batch) + 1) :]).reshape(-1, x.shape[-1])
 
         sampled = evaluate_quantiles(
             self.qvalue_network, self.tensor_keys, flat(observation), flat(actions), flat(tau)
         )
-        sampled = sampled.reshape(num, *batch, *sampled.shape[-2:])  # [2 M, ..., E, levels]
+        sampled = sampled.reshape(num, *batch, *sampled.shape[-2:])  # [M + P, ..., E, levels]
         return conservative_gap(quantiles, sampled, self.conservative_temperature)
 
     def qvalue_loss(self, tensordict: TensorDictBase) -> tuple[torch.Tensor, dict]:

@@ -42,7 +42,8 @@ class UDACLoss(LossModule):
         distortion, distortion_params, num_tau_samples, estimator, critic_reduction,
         behavior_grad: see :class:`DistortedActorLoss`.
         num_quantiles, num_target_quantiles, kappa, gamma, conservative_weight,
-        num_conservative_actions, num_conservative_quantiles, conservative_temperature: see :class:`QuantileCriticLoss`
+        num_conservative_actions, num_policy_actions, num_conservative_quantiles,
+        conservative_temperature: see :class:`QuantileCriticLoss`
         (a conservative weight adds ``loss_conservative``, the critics' own, to the output).
         reduction (str): ``"mean"`` (default), ``"sum"`` or ``"none"``.
 
@@ -124,6 +125,7 @@ class UDACLoss(LossModule):
         gamma: float = 0.99,
         conservative_weight: float = 0.0,
         num_conservative_actions: int = 10,
+        num_policy_actions: int = 1,
         num_conservative_quantiles: int = 8,
         conservative_temperature: float = 1.0,
         reduction: str = "mean",
@@ -138,6 +140,7 @@ class UDACLoss(LossModule):
             gamma=gamma,
             conservative_weight=conservative_weight,
             num_conservative_actions=num_conservative_actions,
+            num_policy_actions=num_policy_actions,
             num_conservative_quantiles=num_conservative_quantiles,
             conservative_temperature=conservative_temperature,
             reduction=reduction,
