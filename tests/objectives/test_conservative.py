@@ -10,8 +10,7 @@ import torch
 from tensordict import TensorDict
 from torch import nn
 
-from torchrl_udac.objectives import QuantileCriticLoss
-from torchrl_udac.objectives.functional import conservative_gap
+from torchrl_udac.objectives import QuantileCriticLoss, conservative_gap
 from torchrl_udac.trainers import UDACStepper, make_udac
 
 pytestmark = pytest.mark.usefixtures("single_thread")
@@ -268,3 +267,55 @@ def test_the_stepper_makes_the_critic_pessimistic_away_from_the_data(weight):
         assert (means[1:] < means[0] - 0.5).all(), means
     else:
         assert (means[1:] - means[0]).abs().max() < 0.5, means
+
+
+class TabularInLevel(nn.Module):
+    """One critic, ``Z(s, a; tau) = theta_a[bin(tau)]`` over ``bins`` equal bins of the levels,
+    with one table at the data action and one everywhere else."""
+
+    def __init__(self, data_action, bins: int = 10) -> None:
+        super().__init__()
+        self.register_buffer("data_action", torch.as_tensor(data_action))
+        self.bins = bins
+        self.at_data = nn.Parameter(torch.full((bins,), 0.5))
+        self.elsewhere = nn.Parameter(torch.full((bins,), 0.5))
+
+    def forward(self, observation, action, tau):
+        index = (tau * self.bins).long().clamp(max=self.bins - 1)
+        is_data = ((action - self.data_action).abs() < 1e-6).all(-1, keepdim=True)
+        return torch.where(is_data, self.at_data[index], self.elsewhere[index]).unsqueeze(-2)
+
+
+@pytest.mark.parametrize("weight", [0.0, 0.2])
+def test_the_term_shifts_the_data_actions_levels_by_its_weight(weight, make_networks):
+    """Terminal transitions with rewards ``U(0, 1)`` at one action: the quantile at level ``tau``
+    is ``tau``. With TD errors beyond ``kappa``, the conservative critic learns level
+    ``tau + weight`` there instead (bins whose shifted level stays below 1)."""
+    torch.manual_seed(0)
+    data_action = torch.tensor([0.5, 0.5])
+    module = TabularInLevel(data_action)
+    loss = QuantileCriticLoss(
+        make_networks().actor,
+        as_critic(module),
+        kappa=1e-3,
+        conservative_weight=weight,
+        num_policy_actions=0,
+    )
+    optimizer = torch.optim.Adam(module.parameters(), lr=0.01)
+    n = 256
+    for step in range(600):
+        if step == 400:
+            optimizer.param_groups[0]["lr"] = 0.002
+        data = one_action_data(n)
+        data["action"] = data_action.expand(n, 2).clone()
+        data["next", "reward"] = torch.rand(n, 1)
+        out = loss(data)
+        optimizer.zero_grad()
+        (out["loss_qvalue"] + out.get("loss_conservative", 0.0)).backward()
+        optimizer.step()
+    centers = (torch.arange(10) + 0.5) / 10
+    held = centers + weight < 0.95
+    learned = module.at_data.detach()[held]
+    torch.testing.assert_close(learned, centers[held] + weight, atol=0.04, rtol=0)
+    if weight > 0:  # the actions away from the data read well below every reward
+        assert (module.elsewhere.detach() < -0.5).all()

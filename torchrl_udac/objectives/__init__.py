@@ -3,7 +3,7 @@
 from torchrl_udac.objectives.actor import DistortedActorLoss
 from torchrl_udac.objectives.critic import QuantileCriticLoss
 from torchrl_udac.objectives.diffusion import GuidedDiffusionBCLoss
-from torchrl_udac.objectives.functional import huber, quantile_huber_loss
+from torchrl_udac.objectives.functional import conservative_gap, huber, quantile_huber_loss
 from torchrl_udac.objectives.udac import UDACLoss
 
 __all__ = [
@@ -11,6 +11,7 @@ __all__ = [
     "GuidedDiffusionBCLoss",
     "QuantileCriticLoss",
     "UDACLoss",
+    "conservative_gap",
     "huber",
     "quantile_huber_loss",
 ]

@@ -40,7 +40,7 @@ class QuantileCriticLoss(LossModule):
 
     With ``conservative_weight > 0`` (not in the paper, off by default) the critics are also made
     conservative as in CODAC (Ma et al., 2021, https://arxiv.org/abs/2107.06106): each pays
-    ``conservative_weight`` times :func:`~torchrl_udac.objectives.functional.conservative_gap`,
+    ``conservative_weight`` times :func:`~torchrl_udac.objectives.conservative_gap`,
     CQL(H)'s soft maximum over sampled actions minus the dataset action, at every level
     ``tau_i``. The sampled actions are ``num_conservative_actions`` uniform actions in the
     behaviour model's bounds and ``num_policy_actions`` actions of the current policy at ``s``
