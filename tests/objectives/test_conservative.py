@@ -173,6 +173,8 @@ def test_actions_are_uniform_then_the_current_policy(make_networks, monkeypatch)
     torch.testing.assert_close(policy, expected)
     loss.num_policy_actions = 0
     assert loss.conservative_actions(obs).shape == (3, 400, 2)
+    loss.num_conservative_actions, loss.num_policy_actions = 0, 2  # the policy's actions only
+    torch.testing.assert_close(loss.conservative_actions(obs), expected)
 
 
 def test_term_trains_only_the_critic_and_reduces_per_sample(make_networks, make_batch):
@@ -209,8 +211,8 @@ def test_term_trains_only_the_critic_and_reduces_per_sample(make_networks, make_
     [
         ({"conservative_weight": -0.1}, r"conservative_weight must lie in \[0, 1\)"),
         ({"conservative_weight": 1.0}, "grow without bound"),
-        ({"num_policy_actions": -1}, "num_policy_actions"),
-        ({"num_conservative_actions": 0}, "num_conservative_actions"),
+        ({"num_policy_actions": -1}, "num_policy_actions must be >= 0"),
+        ({"num_conservative_actions": 0, "num_policy_actions": 0}, "at least one action"),
         ({"num_conservative_quantiles": 0}, "num_conservative_quantiles"),
         ({"conservative_temperature": 0.0}, "conservative_temperature must be positive"),
     ],

@@ -78,10 +78,10 @@ class QuantileCriticLoss(LossModule):
         reduction (str): ``"mean"`` (default), ``"sum"`` or ``"none"`` (per sample).
         conservative_weight (float): weight of the conservative term, in ``[0, 1)``. Defaults
             to 0 (none, as published).
-        num_conservative_actions (int): uniform actions per sample in the conservative term.
-            Defaults to 10, as CQL's ``num_random``.
+        num_conservative_actions (int): uniform actions per sample in the conservative term
+            (``>= 0``). Defaults to 10, as CQL's ``num_random``.
         num_policy_actions (int): actions of the current policy per sample in the conservative
-            term (``>= 0``). Defaults to 1.
+            term (``>= 0``; at least one action in all). Defaults to 1.
         num_conservative_quantiles (int): levels of the conservative term (at most
             ``num_quantiles`` are used). Defaults to 8.
         conservative_temperature (float): the soft maximum's temperature. Defaults to 1.
@@ -179,12 +179,16 @@ class QuantileCriticLoss(LossModule):
                 "conservative_weight must lie in [0, 1) (0 turns the term off; from 1 on the data "
                 f"action's quantiles grow without bound), got {conservative_weight}."
             )
-        if num_policy_actions < 0:
-            raise ValueError(f"num_policy_actions must be >= 0, got {num_policy_actions}.")
-        if num_conservative_actions < 1 or num_conservative_quantiles < 1:
+        if min(num_conservative_actions, num_policy_actions) < 0 or (
+            num_conservative_actions + num_policy_actions < 1
+        ):
             raise ValueError(
-                "num_conservative_actions and num_conservative_quantiles must be at least 1, got "
-                f"{num_conservative_actions} and {num_conservative_quantiles}."
+                "num_conservative_actions and num_policy_actions must be >= 0 with at least one "
+                f"action in all, got {num_conservative_actions} and {num_policy_actions}."
+            )
+        if num_conservative_quantiles < 1:
+            raise ValueError(
+                f"num_conservative_quantiles must be at least 1, got {num_conservative_quantiles}."
             )
         if conservative_temperature <= 0:
             raise ValueError(
