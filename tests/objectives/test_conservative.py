@@ -9,6 +9,7 @@ import pytest
 import torch
 from tensordict import TensorDict
 from torch import nn
+from toy_critics import LinearInAction, as_critic
 
 from torchrl_udac.objectives import QuantileCriticLoss, conservative_gap
 from torchrl_udac.trainers import UDACStepper, make_udac
@@ -81,27 +82,6 @@ def test_gap_rejects_bad_input():
 
 
 # ------------------------------------------------------------------------------ the module
-
-
-class LinearInAction(nn.Module):
-    """``Z_k(s, a; tau) = tau + offset_k + a . w_k``."""
-
-    def __init__(self) -> None:
-        super().__init__()
-        self.offsets = nn.Parameter(torch.tensor([0.0, 0.1]))
-        self.w = nn.Parameter(torch.tensor([[1.0, -2.0], [3.0, 0.5]]))
-
-    def forward(self, observation, action, tau):
-        slope = (action.unsqueeze(-2) * self.w).sum(-1, keepdim=True)  # [..., 2, 1]
-        return tau.unsqueeze(-2) + self.offsets.view(-1, 1) + slope
-
-
-def as_critic(module):
-    from tensordict.nn import TensorDictModule
-
-    return TensorDictModule(
-        module, in_keys=["observation", "action", "tau"], out_keys=["quantiles"]
-    )
 
 
 def conservative_loss(make_networks, critic=None, **kwargs):

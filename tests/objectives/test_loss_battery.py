@@ -15,10 +15,10 @@ from dataclasses import fields
 import pytest
 import torch
 from tensordict import TensorDict
-from tensordict.nn import TensorDictModule
 from tensordict.utils import unravel_key
 from torch import nn
 from torchrl.objectives import SoftUpdate, ValueEstimators
+from toy_critics import LinearInAction, as_critic
 
 from torchrl_udac.objectives import (
     DistortedActorLoss,
@@ -102,12 +102,6 @@ class QuantileIsLevel(nn.Module):
     def forward(self, observation, action, tau):
         self.calls.append(action.detach().clone())
         return tau.unsqueeze(-2) + self.offsets.view(-1, 1)
-
-
-def as_critic(module: nn.Module) -> TensorDictModule:
-    return TensorDictModule(
-        module, in_keys=["observation", "action", "tau"], out_keys=["quantiles"]
-    )
 
 
 def hand_huber(delta: torch.Tensor, kappa: float) -> torch.Tensor:
@@ -544,19 +538,6 @@ def test_actor_loss_critic_reduction(critic_reduction, value, make_networks):
     )
     out = loss(TensorDict({"observation": torch.randn(5, 3)}, batch_size=[5]))
     torch.testing.assert_close(out["loss_actor"], torch.tensor(-value))
-
-
-class LinearInAction(nn.Module):
-    """``Z_k(s, a; tau) = tau + offset_k + a . w_k``: two critics whose minimum switches with ``a``."""
-
-    def __init__(self) -> None:
-        super().__init__()
-        self.offsets = nn.Parameter(torch.tensor([0.0, 0.1]))
-        self.w = nn.Parameter(torch.tensor([[1.0, -2.0], [3.0, 0.5]]))
-
-    def forward(self, observation, action, tau):
-        slope = (action.unsqueeze(-2) * self.w).sum(-1, keepdim=True)  # [..., 2, 1]
-        return tau.unsqueeze(-2) + self.offsets.view(-1, 1) + slope
 
 
 @pytest.mark.parametrize("critic_reduction", ["min", "first"])
