@@ -168,27 +168,17 @@ def test_n_step_targets_reach_the_training_data(datasets_root, tmp_path, capsys)
 def test_conservative_flags_reach_the_critic_loss(datasets_root, tmp_path):
     from torchrl_udac.trainers import make_udac
 
-    args = build_parser().parse_args(
-        ["train", "--conservative-weight", "0.1", "--conservative-actions", "3"]
-    )
-    config = TrainConfig(
-        conservative_weight=args.conservative_weight,
-        conservative_actions=args.conservative_actions,
-        hidden=8,
-        critic_hidden=8,
-    )
-    _, _, loss = make_udac(4, 2, **config.model_kwargs())
-    critic = loss.critic_loss
-    assert (critic.conservative_weight, critic.num_conservative_actions) == (0.1, 3)
-    assert critic.num_policy_actions == 1
     _, _, loss = make_udac(4, 2, **TrainConfig(hidden=8, critic_hidden=8).model_kwargs())
     assert loss.critic_loss.conservative_weight == 0.0  # off unless asked for, as published
     base = ["train", *TINY, "--datasets-root", datasets_root, "--no-plots", "--eval-interval", "0"]
     run = tmp_path / "udac"
-    assert main([*base, "--conservative-weight", "0.1", "--output-dir", str(run)]) == 0
+    flags = ["--conservative-weight", "0.1", "--conservative-actions", "3"]
+    assert main([*base, *flags, "--output-dir", str(run)]) == 0
     assert any(run.rglob("conservative_gap.csv"))  # the term's diagnostic is logged
     _, rebuilt, _ = load_trained(run / "checkpoint.pt")  # and the checkpoint keeps the term
-    assert rebuilt.critic_loss.conservative_weight == 0.1
+    critic = rebuilt.critic_loss
+    assert (critic.conservative_weight, critic.num_conservative_actions) == (0.1, 3)
+    assert critic.num_policy_actions == 1
     with pytest.raises(ValueError, match="--conservative-weight applies to the UDAC methods"):
         main([*base, "--method", "cql", "--conservative-weight", "0.1",
               "--output-dir", str(tmp_path / "cql")])  # fmt: skip

@@ -288,8 +288,7 @@ def test_the_term_shifts_the_data_actions_levels_by_its_weight(weight, make_netw
     for step in range(600):
         if step == 400:
             optimizer.param_groups[0]["lr"] = 0.002
-        data = one_action_data(n)
-        data["action"] = data_action.expand(n, 2).clone()
+        data = one_action_data(n)  # its action is data_action
         data["next", "reward"] = torch.rand(n, 1)
         out = loss(data)
         optimizer.zero_grad()
