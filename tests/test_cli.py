@@ -179,6 +179,12 @@ def test_conservative_flags_reach_the_critic_loss(datasets_root, tmp_path):
     critic = rebuilt.critic_loss
     assert (critic.conservative_weight, critic.num_conservative_actions) == (0.1, 3)
     assert critic.num_policy_actions == 1
+    run = tmp_path / "policy-only"  # the policy's own actions only, two of them
+    flags = ["--conservative-weight", "0.1", "--conservative-actions", "0",
+             "--conservative-policy-actions", "2"]  # fmt: skip
+    assert main([*base, *flags, "--output-dir", str(run)]) == 0
+    critic = load_trained(run / "checkpoint.pt")[1].critic_loss
+    assert (critic.num_conservative_actions, critic.num_policy_actions) == (0, 2)
     with pytest.raises(ValueError, match="--conservative-weight applies to the UDAC methods"):
         main([*base, "--method", "cql", "--conservative-weight", "0.1",
               "--output-dir", str(tmp_path / "cql")])  # fmt: skip

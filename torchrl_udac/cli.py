@@ -101,8 +101,10 @@ class TrainConfig:
         conservative_weight: weight of CODAC's conservative term on the quantile critics (0, the
             default: none, as published); see
             :class:`~torchrl_udac.objectives.QuantileCriticLoss`. UDAC methods only.
-        conservative_actions: uniform actions per sample in that term (beside one action of the
-            current policy).
+        conservative_actions: uniform actions per sample in that term.
+        conservative_policy_actions: actions of the current policy per sample in that term
+            (each costs one diffusion chain); ``--conservative-actions 0`` with ``P`` here makes
+            the critics pessimistic about the policy's own actions only.
         n_step: steps of the critic's targets (1, the default: one-step, as published); ``n``
             turns the training data into ``n``-step transitions
             (:func:`~torchrl_udac.data.n_step_transitions_`, after the guidance labels are
@@ -163,6 +165,7 @@ class TrainConfig:
     perturbation_penalty: float = 0.0
     conservative_weight: float = 0.0
     conservative_actions: int = 10
+    conservative_policy_actions: int = 1
     n_step: int = 1
     normalize_observations: bool = False
     reward_scale: float = 1.0
@@ -229,6 +232,7 @@ class TrainConfig:
             "perturbation_penalty": self.perturbation_penalty,
             "conservative_weight": self.conservative_weight,
             "num_conservative_actions": self.conservative_actions,
+            "num_policy_actions": self.conservative_policy_actions,
             "num_quantiles": self.num_quantiles,
             "num_target_quantiles": self.num_quantiles,
             "gamma": self.gamma,

@@ -46,6 +46,7 @@ def make_udac(
     perturbation_penalty: float = 0.0,
     conservative_weight: float = 0.0,
     num_conservative_actions: int = 10,
+    num_policy_actions: int = 1,
 ) -> tuple[PerturbationActor, torch.nn.Module, UDACLoss]:
     """Builds UDAC's actor, twin quantile critic and :class:`~torchrl_udac.objectives.UDACLoss`.
 
@@ -85,7 +86,7 @@ def make_udac(
         num_tau_samples, estimator, critic_reduction, behavior_grad, perturbation_penalty: see
             :class:`~torchrl_udac.objectives.DistortedActorLoss`.
         num_quantiles, num_target_quantiles, gamma, conservative_weight,
-            num_conservative_actions: see :class:`~torchrl_udac.objectives.QuantileCriticLoss`
+            num_conservative_actions, num_policy_actions: see :class:`~torchrl_udac.objectives.QuantileCriticLoss`
             (``conservative_weight`` 0, the default, as published).
 
     Returns:
@@ -155,5 +156,6 @@ def make_udac(
         gamma=gamma,
         conservative_weight=conservative_weight,
         num_conservative_actions=num_conservative_actions,
+        num_policy_actions=num_policy_actions,
     )
     return actor, critic, loss
