@@ -185,6 +185,9 @@ def test_conservative_flags_reach_the_critic_loss(datasets_root, tmp_path):
     assert main([*base, *flags, "--output-dir", str(run)]) == 0
     critic = load_trained(run / "checkpoint.pt")[1].critic_loss
     assert (critic.num_conservative_actions, critic.num_policy_actions) == (0, 2)
+    with pytest.raises(ValueError, match="at least one action in all, got 0 and 0"):
+        main([*base, "--conservative-weight", "0.1", "--conservative-actions", "0",
+              "--conservative-policy-actions", "0", "--output-dir", str(tmp_path / "none")])  # fmt: skip
     with pytest.raises(ValueError, match="--conservative-weight applies to the UDAC methods"):
         main([*base, "--method", "cql", "--conservative-weight", "0.1",
               "--output-dir", str(tmp_path / "cql")])  # fmt: skip

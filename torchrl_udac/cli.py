@@ -516,6 +516,12 @@ def _train(config: TrainConfig) -> dict[str, Any]:
             f"--conservative-weight applies to the UDAC methods; {method} is not UDAC's quantile "
             "critic (CQL has its own term). Leave --conservative-weight at 0."
         )
+    sampled = (config.conservative_actions, config.conservative_policy_actions)
+    if min(sampled) < 0 or sum(sampled) < 1:
+        raise ValueError(
+            "--conservative-actions and --conservative-policy-actions must be >= 0 with at least "
+            f"one action in all, got {sampled[0]} and {sampled[1]}."
+        )
     if baseline and config.actor_warmup_steps:
         raise ValueError(
             f"--actor-warmup-steps applies to the UDAC methods; {method} has its own schedule. "
