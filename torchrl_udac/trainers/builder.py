@@ -86,8 +86,9 @@ def make_udac(
         num_tau_samples, estimator, critic_reduction, behavior_grad, perturbation_penalty: see
             :class:`~torchrl_udac.objectives.DistortedActorLoss`.
         num_quantiles, num_target_quantiles, gamma, conservative_weight,
-            num_conservative_actions, num_policy_actions: see :class:`~torchrl_udac.objectives.QuantileCriticLoss`
-            (``conservative_weight`` 0, the default, as published).
+            num_conservative_actions, num_policy_actions: see
+            :class:`~torchrl_udac.objectives.QuantileCriticLoss` (``conservative_weight`` 0, the
+            default, as published).
 
     Returns:
         ``(actor, critic, loss)``.
