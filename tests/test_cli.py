@@ -161,8 +161,6 @@ def test_n_step_targets_reach_the_training_data(datasets_root, tmp_path, capsys)
     line = next(x for x in capsys.readouterr().out.splitlines() if "3-step critic targets" in x)
     assert 2.0 < float(line.split(": ")[1].split()[0]) <= 3.0  # fewer at the episodes' ends
     assert json.loads((tmp_path / "udac" / "config.json").read_text())["n_step"] == 3
-    with pytest.raises(ValueError, match="--n-step applies to the UDAC methods"):
-        main([*base, "--method", "iql", "--n-step", "3", "--output-dir", str(tmp_path / "iql")])
 
 
 def test_conservative_flags_reach_the_critic_loss(datasets_root, tmp_path):
@@ -185,12 +183,6 @@ def test_conservative_flags_reach_the_critic_loss(datasets_root, tmp_path):
     assert main([*base, *flags, "--output-dir", str(run)]) == 0
     critic = load_trained(run / "checkpoint.pt")[1].critic_loss
     assert (critic.num_conservative_actions, critic.num_policy_actions) == (0, 2)
-    with pytest.raises(ValueError, match="at least one action in all, got 0 and 0"):
-        main([*base, "--conservative-weight", "0.1", "--conservative-actions", "0",
-              "--conservative-policy-actions", "0", "--output-dir", str(tmp_path / "none")])  # fmt: skip
-    with pytest.raises(ValueError, match="--conservative-weight applies to the UDAC methods"):
-        main([*base, "--method", "cql", "--conservative-weight", "0.1",
-              "--output-dir", str(tmp_path / "cql")])  # fmt: skip
 
 
 def test_actor_warmup_delays_the_actor_updates(datasets_root, tmp_path):
@@ -204,11 +196,26 @@ def test_actor_warmup_delays_the_actor_updates(datasets_root, tmp_path):
 
     # step 1: the classifier's pre-training; steps 2 and 3: critics and behaviour model only
     assert (first_step("loss_qvalue"), first_step("loss_actor")) == (2, 4)
-    with pytest.raises(ValueError, match="leaves no actor update in --steps 4"):
-        main([*base, "--actor-warmup-steps", "3", "--output-dir", str(tmp_path / "long")])
-    with pytest.raises(ValueError, match="--actor-warmup-steps applies to the UDAC methods"):
-        main([*base, "--method", "cql", "--actor-warmup-steps", "2",
-              "--output-dir", str(tmp_path / "cql")])  # fmt: skip
+
+
+@pytest.mark.parametrize(
+    "flags, message",
+    [
+        (["--method", "iql", "--n-step", "3"], "--n-step applies to the UDAC methods"),
+        (["--method", "cql", "--conservative-weight", "0.1"], "--conservative-weight applies"),
+        (["--conservative-actions", "0", "--conservative-policy-actions", "0"],
+         "at least one action in all, got 0 and 0"),
+        (["--method", "cql", "--actor-warmup-steps", "2"], "--actor-warmup-steps applies"),
+        (["--actor-warmup-steps", "3"], "leaves no actor update in --steps 4"),
+        (["--distortion-params", "[0.1]"], "--distortion-params must be a JSON object"),
+    ],
+)  # fmt: skip
+def test_bad_flags_are_refused_before_the_dataset_or_the_run_folder(tmp_path, flags, message):
+    root, run = tmp_path / "datasets", tmp_path / "run"
+    root.mkdir()  # empty: a dataset build would collect into it
+    with pytest.raises(ValueError, match=message):
+        main(["train", *TINY, "--datasets-root", str(root), "--output-dir", str(run), *flags])
+    assert not any(root.iterdir()) and not run.exists()
 
 
 def test_errors_are_clear(datasets_root, tmp_path):

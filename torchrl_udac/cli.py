@@ -196,6 +196,53 @@ class TrainConfig:
 
         return self.name or METHODS[self.method_key]
 
+    @property
+    def pretrain_steps(self) -> int:
+        """The classifier's pre-training steps this run takes (none without labels)."""
+        return 0 if self.label == "none" else min(self.classifier_pretrain_steps, self.steps)
+
+    def validate(self) -> None:
+        """Refuse flag combinations that cannot train, with an error naming the flags.
+
+        ``udac train`` calls it before the dataset is loaded or built and before anything is
+        written, so a wrong flag costs no collection time and leaves no run folder.
+        """
+        from torchrl_udac.baselines import is_baseline
+
+        method = self.method_key
+        baseline = is_baseline(method)
+        if baseline and self.n_step != 1:
+            raise ValueError(
+                f"--n-step applies to the UDAC methods; {method} builds its own one-step "
+                "targets. Leave --n-step at 1."
+            )
+        if baseline and self.conservative_weight:
+            raise ValueError(
+                f"--conservative-weight applies to the UDAC methods; {method} is not UDAC's "
+                "quantile critic (CQL has its own term). Leave --conservative-weight at 0."
+            )
+        sampled = (self.conservative_actions, self.conservative_policy_actions)
+        if min(sampled) < 0 or sum(sampled) < 1:
+            raise ValueError(
+                "--conservative-actions and --conservative-policy-actions must be >= 0 with at "
+                f"least one action in all, got {sampled[0]} and {sampled[1]}."
+            )
+        if baseline and self.actor_warmup_steps:
+            raise ValueError(
+                f"--actor-warmup-steps applies to the UDAC methods; {method} has its own "
+                "schedule. Leave --actor-warmup-steps at 0."
+            )
+        if baseline:
+            return
+        self.model_kwargs()  # parses --distortion-params
+        pretrain = self.pretrain_steps
+        if self.actor_warmup_steps and pretrain + self.actor_warmup_steps >= self.steps:
+            raise ValueError(
+                f"--actor-warmup-steps {self.actor_warmup_steps} (after {pretrain} classifier "
+                f"pre-training steps) leaves no actor update in --steps {self.steps}; use fewer "
+                "warm-up steps or more steps."
+            )
+
     def baseline_kwargs(self) -> dict[str, Any]:
         """Keyword arguments of the TorchRL baseline's builder (see
         :func:`~torchrl_udac.baselines.make_baseline`)."""
@@ -491,6 +538,7 @@ def _train(config: TrainConfig) -> dict[str, Any]:
     from torchrl_udac.data.relabel_buffer import relabel_buffer
     from torchrl_udac.trainers import OfflineTrainer, make_udac, seed_everything
 
+    config.validate()  # before any dataset is built or file written
     if config.threads:
         torch.set_num_threads(config.threads)
     method = config.method_key
@@ -506,27 +554,6 @@ def _train(config: TrainConfig) -> dict[str, Any]:
     )
     env_id = config.env_id or _recipe_env(config.recipe)
     level = _dataset_level(config.dataset_id or config.recipe)
-    if baseline and config.n_step != 1:
-        raise ValueError(
-            f"--n-step applies to the UDAC methods; {method} builds its own one-step targets. "
-            "Leave --n-step at 1."
-        )
-    if baseline and config.conservative_weight:
-        raise ValueError(
-            f"--conservative-weight applies to the UDAC methods; {method} is not UDAC's quantile "
-            "critic (CQL has its own term). Leave --conservative-weight at 0."
-        )
-    sampled = (config.conservative_actions, config.conservative_policy_actions)
-    if min(sampled) < 0 or sum(sampled) < 1:
-        raise ValueError(
-            "--conservative-actions and --conservative-policy-actions must be >= 0 with at least "
-            f"one action in all, got {sampled[0]} and {sampled[1]}."
-        )
-    if baseline and config.actor_warmup_steps:
-        raise ValueError(
-            f"--actor-warmup-steps applies to the UDAC methods; {method} has its own schedule. "
-            "Leave --actor-warmup-steps at 0."
-        )
     prepare = {
         "normalize_observations": config.normalize_observations,
         "reward_scale": config.reward_scale,
@@ -571,19 +598,10 @@ def _train(config: TrainConfig) -> dict[str, Any]:
         }
     else:
         model_kwargs = config.model_kwargs()
-        pretrain = (
-            0 if config.label == "none" else min(config.classifier_pretrain_steps, config.steps)
-        )
-        if config.actor_warmup_steps and pretrain + config.actor_warmup_steps >= config.steps:
-            raise ValueError(
-                f"--actor-warmup-steps {config.actor_warmup_steps} (after {pretrain} classifier "
-                f"pre-training steps) leaves no actor update in --steps {config.steps}; use fewer "
-                "warm-up steps or more steps."
-            )
         _, _, loss = make_udac(obs_dim, act_dim, low, high, **model_kwargs)
         loss = loss.to(config.device)
         method_kwargs = {
-            "classifier_pretrain_steps": pretrain,
+            "classifier_pretrain_steps": config.pretrain_steps,
             "actor_warmup_steps": config.actor_warmup_steps,
             "critic_lr": config.critic_lr,
             "behavior_lr": config.behavior_lr,
