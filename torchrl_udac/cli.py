@@ -202,7 +202,7 @@ class TrainConfig:
         return 0 if self.label == "none" else min(self.classifier_pretrain_steps, self.steps)
 
     def validate(self) -> None:
-        """Refuse flag combinations that cannot train, with an error naming the flags.
+        """Refuses flag combinations that cannot train, with an error naming the flags.
 
         ``udac train`` calls it before the dataset is loaded or built and before anything is
         written, so a wrong flag costs no collection time and leaves no run folder.
