@@ -15,8 +15,8 @@ points), the value of the shortest way to the goal:
 It then evaluates the greedy policy of that value (the best of 41 x 41 actions, one step
 ahead) exactly as the harness evaluates a trained run: ``evaluate_policy`` on 10 serial
 ``RiskyPointMass-v0`` environments, 100 episodes, evaluation seed 1000, and prints the mean,
-median, CVaR_0.1, violations and steps, then the CVaR tail (start, steps and return of each
-episode in it). ``--episodes 1000`` gives a larger sample of the same start distribution.
+median, CVaR_0.1, violations and steps, then the CVaR tail in the rows of
+``tail_episodes.py`` (return, steps, violations, start and end of each episode in it). ``--episodes 1000`` gives a larger sample of the same start distribution.
 
 Usage::
 
@@ -27,8 +27,10 @@ Usage::
 from __future__ import annotations
 
 import argparse
+import sys
 from collections.abc import Sequence
 from functools import partial
+from pathlib import Path
 
 import numpy as np
 import torch
@@ -46,7 +48,10 @@ from torchrl_udac.envs.risky_pointmass import (
     RISK_RADIUS,
     STEP_COST,
 )
-from torchrl_udac.evaluation import evaluate_policy, num_tail_episodes
+from torchrl_udac.evaluation import evaluate_policy
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from tail_episodes import HEADER, format_rows, tail_rows  # noqa: E402  (a sibling script)
 
 BLOCKED = 1e6  # the value of a forbidden position: finite, so interpolation stays defined
 
@@ -158,16 +163,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         + f"; violations (steps in the disc) in all {int(result.violations.sum())}"
         + f"; penalties drawn {int(result.penalties.sum())}"
     )
-    print("| rank | return | steps | violations | start |\n|---|---|---|---|---|")
-    tail = np.argsort(result.returns, kind="stable")[
-        : num_tail_episodes(result.num_episodes, args.alpha)
-    ]
-    for rank, index in enumerate(tail, start=1):
-        x, y = result.observations[index][0][:2]
-        print(
-            f"| {rank} | {result.returns[index]:.1f} | {result.lengths[index]} | "
-            f"{result.violations[index]} | ({x:.2f}, {y:.2f}) |"
-        )
+    header = HEADER.replace("checkpoint", "policy", 1)
+    print("\n".join([header, *format_rows("planned", tail_rows(result, args.alpha))]))
     return 0
 
 

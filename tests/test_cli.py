@@ -208,6 +208,7 @@ def test_actor_warmup_delays_the_actor_updates(datasets_root, tmp_path):
         (["--method", "cql", "--actor-warmup-steps", "2"], "--actor-warmup-steps applies"),
         (["--actor-warmup-steps", "3"], "leaves no actor update in --steps 4"),
         (["--distortion-params", "[0.1]"], "--distortion-params must be a JSON object"),
+        (["--distortion-params", "{alpha: 0.1}"], "--distortion-params must be a JSON object"),
     ],
 )  # fmt: skip
 def test_bad_flags_are_refused_before_the_dataset_or_the_run_folder(tmp_path, flags, message):

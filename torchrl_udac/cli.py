@@ -234,7 +234,7 @@ class TrainConfig:
             )
         if baseline:
             return
-        self.model_kwargs()  # parses --distortion-params
+        self.parsed_distortion_params()
         pretrain = self.pretrain_steps
         if self.actor_warmup_steps and pretrain + self.actor_warmup_steps >= self.steps:
             raise ValueError(
@@ -253,17 +253,28 @@ class TrainConfig:
             "clip_grad_norm": self.clip_grad_norm,
         }
 
+    def parsed_distortion_params(self) -> dict[str, Any] | None:
+        """``--distortion-params`` as a dict (``None`` when empty); refuses anything but a JSON
+        object."""
+        if not self.distortion_params:
+            return None
+        try:
+            params = json.loads(self.distortion_params)
+        except json.JSONDecodeError:
+            params = None
+        if not isinstance(params, dict):
+            raise ValueError(
+                f"--distortion-params must be a JSON object such as '{{\"alpha\": 0.1}}', got "
+                f"{self.distortion_params!r}."
+            )
+        return params
+
     def model_kwargs(self) -> dict[str, Any]:
         """Keyword arguments of :func:`~torchrl_udac.trainers.make_udac` (the ``--method``
         variant's settings applied)."""
         from torchrl_udac.baselines import udac_variant_kwargs
 
-        params = json.loads(self.distortion_params) if self.distortion_params else None
-        if params is not None and not isinstance(params, dict):
-            raise ValueError(
-                f"--distortion-params must be a JSON object such as '{{\"alpha\": 0.1}}', got "
-                f"{self.distortion_params!r}."
-            )
+        params = self.parsed_distortion_params()
         kwargs = {
             "lam": self.lam,
             "num_steps": self.diffusion_steps,

@@ -11,7 +11,7 @@ import torch
 
 from tests.benchmark_scripts import imported_benchmark
 from torchrl_udac.envs.regions import inside_disc
-from torchrl_udac.envs.risky_pointmass import RiskyPointMassEnv
+from torchrl_udac.envs.risky_pointmass import RISK_CENTRE, RISK_RADIUS, RiskyPointMassEnv
 
 GRID = 41  # lattice step 0.025: the test positions and the 0.1 moves fall on lattice points
 
@@ -61,7 +61,7 @@ def test_the_greedy_policy_goes_round_the_disc_in_the_environment(script, forbid
     obs, _ = env.reset(seed=0, options={"position": (0.9, 0.9)})
     total, steps, done = 0.0, 0, False
     while not done:
-        assert not inside_disc(obs[:2], (0.5, 0.5), 0.3)
+        assert not inside_disc(obs[:2], RISK_CENTRE, RISK_RADIUS)
         action = policy(torch.as_tensor(obs, dtype=torch.float32)).numpy()
         obs, reward, done, truncated, info = env.step(action)
         total, steps = total + reward, steps + 1
@@ -76,6 +76,6 @@ def test_the_script_evaluates_the_policy_like_the_harness(script, capsys):
     out = capsys.readouterr().out
     assert "20 episodes, seed 1000" in out and "cvar_0.1" in out
     assert "violations (steps in the disc) in all 0;" in out
-    assert len([line for line in out.splitlines() if line.startswith("| 1 |")]) == 1
+    assert len([line for line in out.splitlines() if line.startswith("| planned | 1 |")]) == 1
     with pytest.raises(SystemExit):
         script.main(["--grid", "2"])
