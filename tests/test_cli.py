@@ -9,7 +9,9 @@ import torch
 
 from torchrl_udac.cli import DEFAULT_STEPS, TrainConfig, build_parser, load_trained, main
 from torchrl_udac.data import (
+    build_environment,
     collect_episodes,
+    dataset_digest,
     recipe_dataset_id,
     spaces_from_env,
     write_minari_dataset,
@@ -99,9 +101,13 @@ def test_actor_flags_reach_the_actor_loss():
 def test_collect_reuses_a_stored_dataset(datasets_root, capsys):
     argv = ["collect", "riskypointmass", "--budget", str(BUDGET), "--datasets-root", datasets_root]
     assert main(argv) == 0
-    assert (
-        capsys.readouterr().out.strip().endswith(recipe_dataset_id("riskypointmass", budget=BUDGET))
-    )
+    captured = capsys.readouterr()
+    dataset_id = recipe_dataset_id("riskypointmass", budget=BUDGET)
+    assert captured.out.strip().endswith(dataset_id)
+    digest = dataset_digest(dataset_id, datasets_root)
+    assert f"data digest (SHA-256 of the arrays): {digest}" in captured.err
+    build = build_environment()
+    assert f"torch {build['torch']}, CPU kernels {build['cpu_capability']}" in captured.err
 
 
 def test_train_evaluate_report_end_to_end(datasets_root, tmp_path, capsys):

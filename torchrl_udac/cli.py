@@ -525,8 +525,28 @@ def _collect(args: argparse.Namespace) -> int:
     dataset_id = build_dataset(
         args.recipe, seed=args.seed, budget=args.budget, root=args.datasets_root, force=args.force
     )
+    for line in _provenance_lines(dataset_id, args.datasets_root):
+        print(line, file=sys.stderr)
     print(dataset_id)
     return 0
+
+
+def _provenance_lines(dataset_id: str, root: str | None) -> list[str]:
+    """What a stored dataset holds (the digest of its arrays) and what built it, if recorded."""
+    from minari import MinariDataset
+
+    from torchrl_udac.data import dataset_digest, dataset_path
+
+    lines = [f"[collect] data digest (SHA-256 of the arrays): {dataset_digest(dataset_id, root)}"]
+    meta = MinariDataset(dataset_path(dataset_id, root) / "data").storage.metadata
+    build = (meta.get("torchrl_udac") or {}).get("build")
+    if build:
+        lines.append(
+            f"[collect] built with torch {build['torch']}, CPU kernels {build['cpu_capability']}, "
+            f"{build['torch_threads']} torch threads (a CPU whose kernels round differently "
+            "builds other data from the same seed)"
+        )
+    return lines
 
 
 def _make_logger(kind: str, output_dir: Path):

@@ -1,6 +1,6 @@
 """Offline datasets: loading (Minari, D4RL), normalisation, guidance labels, multi-step
-transitions, and building datasets locally (collectors, online SAC behaviour policies, Minari
-writer, recipes).
+transitions, building datasets locally (collectors, online SAC behaviour policies, Minari
+writer, recipes), and their provenance (a digest of the arrays, the build's software).
 
 Transitions use TorchRL's keys: "observation", "action", "episode", ("next", "observation"),
 ("next", "reward"), ("next", "terminated"), ("next", "truncated"), ("next", "done"), and, when
@@ -46,6 +46,7 @@ from torchrl_udac.data.normalization import (
     save_observation_stats,
     scale_rewards_,
 )
+from torchrl_udac.data.provenance import build_environment, dataset_digest, episodes_digest
 from torchrl_udac.data.recipes import (
     RECIPES,
     build_dataset,
@@ -90,16 +91,19 @@ __all__ = [
     "as_policy",
     "box_space",
     "build_dataset",
+    "build_environment",
     "check_dataset_matches_env",
     "collect_dataset",
     "collect_episodes",
     "d4rl_arrays_to_tensordict",
+    "dataset_digest",
     "dataset_exists",
     "dataset_path",
     "datasets_root",
     "denormalize_observations_",
     "episode_index_from_done",
     "episode_returns",
+    "episodes_digest",
     "episode_segments",
     "evaluate_policy",
     "load_d4rl_buffer",

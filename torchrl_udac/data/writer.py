@@ -28,6 +28,7 @@ from minari.dataset.minari_storage import MinariStorage
 
 from torchrl_udac._atomic import atomic_write_text
 from torchrl_udac.data.episodes import Episode, episode_returns
+from torchrl_udac.data.provenance import build_environment, episodes_digest
 from torchrl_udac.data.store import dataset_exists, dataset_path, datasets_root
 
 __all__ = ["box_space", "spaces_from_env", "summarize_episodes", "write_minari_dataset"]
@@ -203,7 +204,11 @@ def write_minari_dataset(
             ``MinariDataset.recover_environment()`` works; ``None`` stores none.
         root: datasets root (default ``$MINARI_DATASETS_PATH`` or ``~/.minari/datasets``).
         metadata: extra JSON-serialisable entries (recipe, seed, ...), stored under the
-            ``"torchrl_udac"`` metadata key together with :func:`summarize_episodes`.
+            ``"torchrl_udac"`` metadata key together with :func:`summarize_episodes`, the
+            digest of the episodes' arrays (``"data_sha256"``, see
+            :func:`~torchrl_udac.data.provenance.episodes_digest`) and the software and CPU
+            kernels of the writing process (``"build"``, see
+            :func:`~torchrl_udac.data.provenance.build_environment`).
         algorithm_name: Minari's ``algorithm_name`` field.
         description: Minari's ``description`` field.
         force: replace an existing dataset with the same id (only once the new one is
@@ -226,6 +231,8 @@ def write_minari_dataset(
         raise ValueError(f"No episodes to write for dataset {dataset_id!r}.")
     _check_finite(episodes)
     extra = dict(summarize_episodes(episodes))
+    extra["data_sha256"] = episodes_digest(episodes)
+    extra["build"] = build_environment()
     extra.update(dict(metadata or {}))
     try:
         json.dumps(extra)
