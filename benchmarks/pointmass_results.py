@@ -42,7 +42,7 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from concurrent.futures import ThreadPoolExecutor, as_completed
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -286,6 +286,42 @@ def plot_lambda(points: dict[float, dict[int, float]], path: Path) -> None:
         plt.close(fig)
 
 
+def dataset_note(summaries: Iterable[dict[str, Any]]) -> str:
+    """Which data the runs trained on, by the digest their ``results.json`` records (its first
+    16 hex digits): one digest, or several, each with its count of runs (a table that mixes
+    datasets); runs that predate the record are counted apart.
+
+    Examples:
+        >>> dataset_note([{"dataset_sha256": "ab" * 32}, {"dataset_sha256": "ab" * 32}])
+        ' (data digest abababababababab)'
+        >>> dataset_note([{"dataset_sha256": "ab" * 32}, {}])
+        ' (data digest abababababababab; 1 run recorded none)'
+        >>> dataset_note([{"dataset_sha256": "ab" * 32}, {"dataset_sha256": "cd" * 32}])
+        ' (runs on different data: abababababababab 1 run, cdcdcdcdcdcdcdcd 1 run)'
+        >>> dataset_note([{}])
+        ''
+    """
+    counts: dict[str, int] = {}
+    unrecorded = 0
+    for summary in summaries:
+        digest = summary.get("dataset_sha256")
+        if digest:
+            counts[digest[:16]] = counts.get(digest[:16], 0) + 1
+        else:
+            unrecorded += 1
+    if not counts:
+        return ""
+    if len(counts) == 1:
+        note = f"data digest {next(iter(counts))}"
+    else:
+        note = "runs on different data: " + ", ".join(
+            f"{key} {n} run{'s' if n > 1 else ''}" for key, n in counts.items()
+        )
+    if unrecorded:
+        note += f"; {unrecorded} run{'s' if unrecorded > 1 else ''} recorded none"
+    return f" ({note})"
+
+
 def build_report(args: argparse.Namespace, runs: Sequence[Run], figure: Path) -> str:
     """The Markdown report of the finished runs (missing runs are listed, not guessed)."""
     summaries = {run.output_dir: _load(run) for run in runs if run.done}
@@ -313,7 +349,8 @@ def build_report(args: argparse.Namespace, runs: Sequence[Run], figure: Path) ->
         f"Measured here: seeds {', '.join(map(str, args.seeds))} where finished (the count of "
         f"each row is below the table), {args.steps} gradient steps of batch {config.get('batch_size', '?')}, "
         f"{args.eval_episodes} evaluation episodes of the final checkpoint per run, dataset "
-        f"`{first.get('dataset_id', '?')}`. Cells are mean (std) over seeds (the value alone "
+        f"`{first.get('dataset_id', '?')}`{dataset_note(summaries.values())}. Cells are mean "
+        "(std) over seeds (the value alone "
         "for a row of one seed). Rows marked "
         '"(paper, quoted)" are copied from the UDAC paper (5 seeds, 100 episodes); every other '
         "row was measured by the commands below. UDAC and UDAC-neutral sample with classifier "

@@ -161,6 +161,34 @@ def test_train_resumes_from_its_checkpoint(datasets_root, tmp_path, capsys):
     assert json.loads((run / "results.json").read_text())["steps"] == 4
 
 
+def _write_pointmass(root, seed):
+    env = make_env(RISKY_POINTMASS_ID)
+    obs_space, act_space = spaces_from_env(env)
+    write_minari_dataset(
+        recipe_dataset_id("riskypointmass", budget=BUDGET),
+        collect_episodes(env, None, num_episodes=3, seed=seed),
+        observation_space=obs_space,
+        action_space=act_space,
+        env_id=RISKY_POINTMASS_ID,
+        root=root,
+        force=True,
+    )
+
+
+def test_resume_on_rebuilt_data_is_refused(tmp_path):
+    root, run = tmp_path / "datasets", tmp_path / "run"
+    _write_pointmass(root, seed=0)
+    base = ["train", *TINY, "--datasets-root", str(root), "--output-dir", str(run), "--no-plots"]
+    main([*base, "--steps", "2", "--eval-interval", "0"])
+    digest = dataset_digest(recipe_dataset_id("riskypointmass", budget=BUDGET), root)
+    assert json.loads((run / "results.json").read_text())["dataset_sha256"] == digest
+    saved = (run / "checkpoint.pt").read_bytes()
+    _write_pointmass(root, seed=1)  # the same id, other data
+    with pytest.raises(CheckpointError, match=f"was trained on data with digest {digest}"):
+        main([*base, "--resume", "--eval-interval", "0"])
+    assert (run / "checkpoint.pt").read_bytes() == saved  # the run is left as it was
+
+
 def test_n_step_targets_reach_the_training_data(datasets_root, tmp_path, capsys):
     base = ["train", *TINY, "--datasets-root", datasets_root, "--no-plots", "--eval-interval", "0"]
     assert main([*base, "--n-step", "3", "--output-dir", str(tmp_path / "udac")]) == 0

@@ -565,7 +565,7 @@ def _make_logger(kind: str, output_dir: Path):
 
 def _train(config: TrainConfig) -> dict[str, Any]:
     from torchrl_udac.baselines import is_baseline, make_baseline
-    from torchrl_udac.data import STEPS_KEY, build_dataset, load_minari_buffer
+    from torchrl_udac.data import STEPS_KEY, build_dataset, dataset_digest, load_minari_buffer
     from torchrl_udac.data.relabel_buffer import relabel_buffer
     from torchrl_udac.trainers import OfflineTrainer, make_udac, seed_everything
 
@@ -583,6 +583,10 @@ def _train(config: TrainConfig) -> dict[str, Any]:
         budget=config.dataset_budget,
         root=config.datasets_root,
     )
+    digest = dataset_digest(dataset_id, config.datasets_root)
+    checkpoint = output_dir / "checkpoint.pt"
+    if config.resume and checkpoint.is_file():
+        _check_same_data(checkpoint, dataset_id, digest)
     env_id = config.env_id or _recipe_env(config.recipe)
     level = _dataset_level(config.dataset_id or config.recipe)
     prepare = {
@@ -644,7 +648,6 @@ def _train(config: TrainConfig) -> dict[str, Any]:
     env = _make_eval_env(
         env_id, config.reward_preset, config.device, stats, config.eval_num_envs, level
     )
-    checkpoint = output_dir / "checkpoint.pt"
     history_file = output_dir / "eval_history.csv"
     trainer = OfflineTrainer(
         loss,
@@ -671,6 +674,7 @@ def _train(config: TrainConfig) -> dict[str, Any]:
                 **model_kwargs,
             },
             "dataset_id": dataset_id,
+            "dataset_sha256": digest,
             "env_id": env_id,
             "reward_level": level,
             "observation_stats": None if stats is None else stats.to_dict(),
@@ -697,6 +701,7 @@ def _train(config: TrainConfig) -> dict[str, Any]:
         plots=config.plots,
         extra={
             "dataset_id": dataset_id,
+            "dataset_sha256": digest,
             "algorithm": method,
             "seed": config.seed,
             "steps": run["step"],
@@ -706,6 +711,20 @@ def _train(config: TrainConfig) -> dict[str, Any]:
             "evaluations": trainer.evaluations,
         },
     )
+
+
+def _check_same_data(checkpoint: Path, dataset_id: str, digest: str) -> None:
+    """Refuses to resume a run on other data than it was trained on (a rebuilt dataset)."""
+    from torchrl_udac.trainers import CheckpointError, load_checkpoint
+
+    trained_on = load_checkpoint(checkpoint)["extra"].get("dataset_sha256")
+    if trained_on is not None and trained_on != digest:
+        raise CheckpointError(
+            f"{checkpoint} was trained on data with digest {trained_on}, but {dataset_id!r} "
+            f"now holds data with digest {digest}: the dataset was rebuilt, and another "
+            "machine's kernels build other data from the same seed. Resume with the data it "
+            "was trained on, or start a new run in another --output-dir."
+        )
 
 
 def load_trained(

@@ -75,6 +75,7 @@ def test_tiny_grid_writes_the_report(harness, datasets_root, tmp_path, capsys): 
     assert any(r.startswith("| CQL (paper, quoted) | ") for r in rows)
     assert report.count("`udac train --method") == 3  # the command of every run
     assert "Seeds per measured row: TD3+BC 1 (0); UDAC 1 (0)." in report
+    assert f"(data digest {lam1['dataset_sha256'][:16]})." in report  # every run, one dataset
     assert "| 1 | " in report and "| 0.25 | " in report  # the lambda table
     lam1_row = next(r for r in rows if r.startswith("| 1 | "))
     assert lam1_row.endswith(f"| 1 | 0: {lam1['metrics']['cvar_0.1']:.1f} |")  # runs, each seed
@@ -179,3 +180,16 @@ def test_a_named_run_is_reported_under_its_name(harness, datasets_root, tmp_path
     report = capsys.readouterr().out
     assert "| TD3+BC variant | " in report and "| TD3+BC | " not in report
     assert "Seeds per measured row: TD3+BC variant 1 (0)." in report
+
+
+def test_the_report_says_when_runs_trained_on_different_data(harness):
+    one, other = "0123456789abcdef" * 4, "fedcba9876543210" * 4
+    assert harness.dataset_note([{"dataset_sha256": one}] * 3) == " (data digest 0123456789abcdef)"
+    note = harness.dataset_note(
+        [{"dataset_sha256": one}, {"dataset_sha256": other}, {"dataset_sha256": one}, {}]
+    )
+    assert note == (
+        " (runs on different data: 0123456789abcdef 2 runs, fedcba9876543210 1 run; "
+        "1 run recorded none)"
+    )
+    assert harness.dataset_note([{}, {}]) == ""  # runs that predate the record
