@@ -122,7 +122,8 @@ class TrainConfig:
             (each needs its package installed).
         checkpoint_interval: steps between checkpoints (0: only the final one).
         output_dir: where logs, checkpoint, results and figures go.
-        resume: continue from ``output_dir/checkpoint.pt`` when it exists.
+        resume: continue from ``output_dir/checkpoint.pt`` when it exists (refused when the
+            dataset's arrays differ from those the checkpoint was trained on).
         progress: show a progress bar.
         plots: write the figures.
     """
