@@ -584,10 +584,6 @@ def _train(config: TrainConfig) -> dict[str, Any]:
         budget=config.dataset_budget,
         root=config.datasets_root,
     )
-    digest = dataset_digest(dataset_id, config.datasets_root)
-    checkpoint = output_dir / "checkpoint.pt"
-    if config.resume and checkpoint.is_file():
-        _check_same_data(checkpoint, dataset_id, digest)
     env_id = config.env_id or _recipe_env(config.recipe)
     level = _dataset_level(config.dataset_id or config.recipe)
     prepare = {
@@ -614,6 +610,10 @@ def _train(config: TrainConfig) -> dict[str, Any]:
             f"[udac] relabelled {len(buffer)} transitions ({config.reward_preset}, {level}): "
             f"{penalties} penalties drawn"
         )
+    digest = dataset_digest(dataset_id, config.datasets_root)
+    checkpoint = output_dir / "checkpoint.pt"
+    if config.resume and checkpoint.is_file():
+        _check_same_data(checkpoint, dataset_id, digest)
     data = buffer.data
     if config.n_step != 1:
         steps = data[STEPS_KEY].float().mean()

@@ -71,15 +71,27 @@ def test_stored_digest_matches_the_stored_arrays(write_tiny, root, dtype):
     episodes = make_episodes(dtype=dtype)
     dataset_id = write_tiny("test/digest-v0", episodes)
     meta = minari.load_dataset(dataset_id).storage.metadata["torchrl_udac"]
-    assert meta["data_sha256"] == dataset_digest(dataset_id, root)
+    assert meta["data_sha256"] == dataset_digest(dataset_id, root, recompute=True)
     assert meta["data_sha256"] == episodes_digest(episodes)
+    assert dataset_digest(dataset_id, root) == meta["data_sha256"]  # the record
+
+
+def test_a_dataset_without_a_record_is_digested_from_its_arrays(write_tiny, root):
+    episodes = make_episodes()
+    dataset_id = write_tiny("test/digest-v0", episodes)
+    storage = minari.load_dataset(dataset_id).storage
+    meta = dict(storage.metadata["torchrl_udac"])
+    del meta["data_sha256"]  # as a dataset written by another tool
+    storage.update_metadata({"torchrl_udac": meta})
+    assert "data_sha256" not in minari.load_dataset(dataset_id).storage.metadata["torchrl_udac"]
+    assert dataset_digest(dataset_id, root) == episodes_digest(episodes)
 
 
 def test_rewritten_dataset_with_other_data_has_another_digest(write_tiny, root):
     dataset_id = write_tiny("test/digest-v0", make_episodes(seed=0))
-    first = dataset_digest(dataset_id, root)
+    first = dataset_digest(dataset_id, root, recompute=True)
     write_tiny("test/digest-v0", make_episodes(seed=1), force=True)
-    assert dataset_digest(dataset_id, root) != first
+    assert dataset_digest(dataset_id, root, recompute=True) != first
 
 
 def test_build_environment_is_stored(write_tiny):

@@ -2,9 +2,9 @@
 
 A recipe's dataset is the replay buffer of an online SAC run, so its bits depend on every
 floating-point rounding of that run. The same seed gives the same dataset on the same machine,
-but a CPU whose kernels round differently (torch dispatches to AVX2 or AVX-512 code, MKL picks
-its own paths) drifts after a few hundred updates, and from there the runs are two different
-draws of the recipe. :func:`build_environment` records what the writing process ran on, and
+but on a CPU whose kernels round differently (torch dispatches to AVX2 or AVX-512 code, MKL
+picks its own paths) the run drifts, and from there the two datasets are two different draws
+of the recipe. :func:`build_environment` records what the writing process ran on, and
 :func:`episodes_digest` fingerprints the data themselves, independently of how the file was
 serialised; both are stored in the dataset's ``"torchrl_udac"`` metadata, and
 :func:`dataset_digest` recomputes the digest from a stored dataset.
@@ -93,13 +93,16 @@ def episodes_digest(episodes: Iterable[Episode]) -> str:
     return h.hexdigest()
 
 
-def dataset_digest(dataset_id: str, root: str | os.PathLike | None = None) -> str:
+def dataset_digest(
+    dataset_id: str, root: str | os.PathLike | None = None, *, recompute: bool = False
+) -> str:
     """:func:`episodes_digest` of a stored Minari dataset (written by this package or not).
 
-    Minari's reset entry of each info array (``infos[k][0]``) is left out, so the digest of a
-    dataset written by :func:`~torchrl_udac.data.write_minari_dataset` equals the one stored in
-    its metadata under ``"data_sha256"``. Infos that are not per-step arrays of numbers are
-    skipped.
+    A dataset written by :func:`~torchrl_udac.data.write_minari_dataset` records its digest in
+    its metadata (``"data_sha256"``), and that record is returned unless ``recompute``; other
+    datasets are read and digested (a few milliseconds per episode). Minari's reset entry of
+    each info array (``infos[k][0]``) is left out, so a recomputed digest equals the recorded
+    one. Infos that are not per-step arrays of numbers are skipped.
 
     Raises:
         FileNotFoundError: no such dataset under the root.
@@ -112,6 +115,9 @@ def dataset_digest(dataset_id: str, root: str | os.PathLike | None = None) -> st
             "`udac collect <recipe>` or pass the root it lives in."
         )
     dataset = MinariDataset(dataset_path(dataset_id, root) / "data")
+    recorded = (dataset.storage.metadata.get("torchrl_udac") or {}).get("data_sha256")
+    if recorded and not recompute:
+        return recorded
     return episodes_digest(_stored_episodes(dataset))
 
 
