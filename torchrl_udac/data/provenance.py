@@ -2,12 +2,12 @@
 
 A recipe's dataset is the replay buffer of an online SAC run, so its bits depend on every
 floating-point rounding of that run. The same seed gives the same dataset on the same machine,
-but on a CPU whose kernels round differently (torch dispatches to AVX2 or AVX-512 code, MKL
-picks its own paths) the run drifts, and from there the two datasets are two different draws
-of the recipe. :func:`build_environment` records what the writing process ran on, and
-:func:`episodes_digest` fingerprints the data themselves, independently of how the file was
-serialised; both are stored in the dataset's ``"torchrl_udac"`` metadata, and
-:func:`dataset_digest` recomputes the digest from a stored dataset.
+but on a CPU whose kernels round differently (torch dispatches to AVX2 or AVX-512 code) the
+run drifts, and from there the two datasets are two different draws of the recipe.
+:func:`build_environment` records what the writing process ran on, and :func:`episodes_digest`
+fingerprints the data themselves, independently of how the file was serialised; both are
+stored in the dataset's ``"torchrl_udac"`` metadata, and :func:`dataset_digest` reads the
+record back or recomputes the digest from the stored arrays.
 """
 
 from __future__ import annotations
