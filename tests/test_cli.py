@@ -29,21 +29,26 @@ TINY = [
 ]  # fmt: skip
 
 
-@pytest.fixture(scope="module")
-def datasets_root(tmp_path_factory):
-    """A tiny random-policy Risky PointMass dataset stored under the recipe's id."""
-    root = tmp_path_factory.mktemp("datasets")
+def _write_pointmass(root, seed):
+    """A tiny random-policy Risky PointMass dataset under the recipe's id (replacing one)."""
     env = make_env(RISKY_POINTMASS_ID)
-    episodes = collect_episodes(env, None, num_episodes=3, seed=0)
     obs_space, act_space = spaces_from_env(env)
     write_minari_dataset(
         recipe_dataset_id("riskypointmass", budget=BUDGET),
-        episodes,
+        collect_episodes(env, None, num_episodes=3, seed=seed),
         observation_space=obs_space,
         action_space=act_space,
         env_id=RISKY_POINTMASS_ID,
         root=root,
+        force=True,
     )
+
+
+@pytest.fixture(scope="module")
+def datasets_root(tmp_path_factory):
+    """A tiny random-policy Risky PointMass dataset stored under the recipe's id."""
+    root = tmp_path_factory.mktemp("datasets")
+    _write_pointmass(root, seed=0)
     return str(root)
 
 
@@ -159,20 +164,6 @@ def test_train_resumes_from_its_checkpoint(datasets_root, tmp_path, capsys):
     assert "resuming" in out and "at step 2" in out
     assert "[udac] 2 steps (from step 2 to 4) in " in out  # this attempt's share
     assert json.loads((run / "results.json").read_text())["steps"] == 4
-
-
-def _write_pointmass(root, seed):
-    env = make_env(RISKY_POINTMASS_ID)
-    obs_space, act_space = spaces_from_env(env)
-    write_minari_dataset(
-        recipe_dataset_id("riskypointmass", budget=BUDGET),
-        collect_episodes(env, None, num_episodes=3, seed=seed),
-        observation_space=obs_space,
-        action_space=act_space,
-        env_id=RISKY_POINTMASS_ID,
-        root=root,
-        force=True,
-    )
 
 
 def test_resume_on_rebuilt_data_is_refused(tmp_path):
