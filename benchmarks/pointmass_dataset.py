@@ -13,8 +13,8 @@ per dataset, so that draws can be set side by side:
   recipe's ``random_steps``, read from the metadata, or ``--random-steps``), per coordinate;
 * one column per corner, ``(0, 0)``, ``(0, 1)``, ``(1, 0)`` and ``(1, 1)``: how many
   transitions start within ``--corner`` of it in both coordinates, and their mean action. The
-  goal is at (0.1, 0.1); the other three corners are where a policy that pushes into the walls
-  is held.
+  goal is at (0.1, 0.1), 0.14 from (0, 0); a policy that pushes into the walls is held in a
+  corner until the time-out.
 
 Usage::
 
@@ -28,10 +28,10 @@ import argparse
 from collections.abc import Sequence
 
 import numpy as np
+from minari import MinariDataset
 from tensordict import TensorDictBase
 
-from torchrl_udac.data import dataset_digest, minari_to_tensordict
-from torchrl_udac.data.recipes import recipe_dataset_id
+from torchrl_udac.data import dataset_digest, dataset_path, minari_to_tensordict, recipe_dataset_id
 
 CORNERS = ((0.0, 0.0), (0.0, 1.0), (1.0, 0.0), (1.0, 1.0))
 HEADER = (
@@ -133,10 +133,6 @@ def format_row(name: str, digest: str, stats: dict[str, object]) -> str:
 
 
 def _random_steps(dataset_id: str, root: str | None) -> int:
-    from minari import MinariDataset
-
-    from torchrl_udac.data import dataset_path
-
     metadata = MinariDataset(dataset_path(dataset_id, root) / "data").storage.metadata
     config = (metadata.get("torchrl_udac") or {}).get("sac_config") or {}
     return int(config.get("random_steps", 0))
