@@ -105,6 +105,7 @@ def test_refuses_no_dataset_and_a_missing_one(script, tmp_path, capsys):
         ([], "at least one dataset id"),
         (["--seeds", "0", "--datasets-root", str(tmp_path)], "udac collect"),
         (["--seeds", "zero"], "comma-separated integers"),
+        (["--seeds", "0", "--corner", "0.5"], "--corner must lie in (0, 0.5)"),
     ]:
         with pytest.raises(SystemExit):
             script.main(argv)
