@@ -149,13 +149,3 @@ def make_networks():
 def make_batch():
     """Factory of random transition batches (see :func:`build_batch`)."""
     return build_batch
-
-
-@pytest.fixture
-def single_thread():
-    """Runs a test on one intra-op thread: tiny tensors gain nothing from more, and on a shared
-    machine thread contention makes them many times slower."""
-    previous = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(previous)

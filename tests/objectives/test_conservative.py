@@ -14,8 +14,6 @@ from toy_critics import LinearInAction, as_critic
 from torchrl_udac.objectives import QuantileCriticLoss, conservative_gap
 from torchrl_udac.trainers import UDACStepper, make_udac
 
-pytestmark = pytest.mark.usefixtures("single_thread")
-
 
 def reference_gap(data, sampled, temperature):
     """Plain-Python ``mean_i [T log((1 / M) sum_m exp(z_mi / T)) - d_i]`` for one sample."""

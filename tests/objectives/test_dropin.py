@@ -117,12 +117,7 @@ def train(kind: str, make_networks) -> dict:
 
 @pytest.fixture(scope="module")
 def runs(make_networks):
-    previous = torch.get_num_threads()
-    torch.set_num_threads(1)
-    try:
-        yield {kind: train(kind, make_networks) for kind in KINDS}
-    finally:
-        torch.set_num_threads(previous)
+    return {kind: train(kind, make_networks) for kind in KINDS}
 
 
 @pytest.mark.parametrize("kind", KINDS)

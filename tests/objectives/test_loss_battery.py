@@ -27,8 +27,6 @@ from torchrl_udac.objectives import (
     UDACLoss,
 )
 
-pytestmark = pytest.mark.usefixtures("single_thread")
-
 LOSS_NAMES = ("critic", "diffusion", "actor", "udac")
 ENTRIES = {
     "critic": ("loss_qvalue",),
