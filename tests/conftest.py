@@ -1,4 +1,4 @@
-"""Set-up shared by every test: one intra-op thread for the whole session.
+"""Set-up shared by every test: one intra-op thread, from the start of the session on.
 
 The tests' tensors are tiny, so more threads gain nothing, and on a machine whose cores are busy
 (a training run beside the suite) the threads' contention makes the suite several times slower.
@@ -10,9 +10,14 @@ import pytest
 import torch
 
 
-@pytest.fixture(autouse=True, scope="session")
-def _one_thread():
-    previous = torch.get_num_threads()
+def pytest_configure(config):
     torch.set_num_threads(1)
+
+
+@pytest.fixture(autouse=True)
+def _one_thread():
+    """Puts the one thread back after each test: code under test can change the count (once set
+    for the session only, a later test read two), and the tests and module-scoped fixtures after
+    it would run on the changed count."""
     yield
-    torch.set_num_threads(previous)
+    torch.set_num_threads(1)
