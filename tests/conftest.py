@@ -16,8 +16,8 @@ def pytest_configure(config):
 
 @pytest.fixture(autouse=True)
 def _one_thread():
-    """Puts the one thread back after each test: code under test can change the count (once set
-    for the session only, a later test read two), and the tests and module-scoped fixtures after
-    it would run on the changed count."""
+    """Puts the one thread back after each test: code under test can change the count (with the
+    count set only once per session, a later test read two), and the tests and module-scoped
+    fixtures after it would run on the changed count."""
     yield
     torch.set_num_threads(1)

@@ -100,7 +100,7 @@ def test_build_environment_is_stored(write_tiny):
     assert build == build_environment()
     assert build["torch"] == torch.__version__
     assert build["cpu_capability"] == torch.backends.cpu.get_cpu_capability()
-    assert build["torch_threads"] == 1  # the test session's fixture (tests/conftest.py)
+    assert build["torch_threads"] == 1  # the tests' one-thread set-up (tests/conftest.py)
 
 
 def test_digest_of_a_missing_dataset_says_how_to_build_it(root):
