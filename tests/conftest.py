@@ -16,8 +16,9 @@ def pytest_configure(config):
 
 @pytest.fixture(autouse=True)
 def _one_thread():
-    """Puts the one thread back after each test: code under test can change the count (with the
-    count set only once per session, a later test read two), and the tests and module-scoped
-    fixtures after it would run on the changed count."""
+    """Puts the one thread back after each test: code under test can change the count, and the
+    tests and module-scoped fixtures after it would run on the changed count. TorchRL's batched
+    environments do when they close, to min(count when torchrl was imported, count + number of
+    environments); setting the count before collection imports torchrl makes that 1 here."""
     yield
     torch.set_num_threads(1)

@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import gc
 import json
 
 import pytest
 import torch
+import torchrl
 
 from torchrl_udac.cli import DEFAULT_STEPS, TrainConfig, build_parser, load_trained, main
 from torchrl_udac.data import (
@@ -164,6 +166,22 @@ def test_train_resumes_from_its_checkpoint(datasets_root, tmp_path, capsys):
     assert "resuming" in out and "at step 2" in out
     assert "[udac] 2 steps (from step 2 to 4) in " in out  # this attempt's share
     assert json.loads((run / "results.json").read_text())["steps"] == 4
+
+
+def test_commands_close_their_environments_and_keep_the_thread_count(
+    datasets_root, tmp_path, monkeypatch
+):
+    # TorchRL's batched environments set torch's count when they close, to
+    # min(count at torchrl's import, count + environments): 3 here, had torchrl seen 4 threads.
+    monkeypatch.setattr(torchrl, "_THREAD_POOL_INIT", 4)
+    run = tmp_path / "run"
+    argv = ["train", *TINY, "--datasets-root", datasets_root, "--output-dir", str(run)]
+    main([*argv, "--steps", "2", "--no-plots", "--threads", "1"])
+    gc.collect()  # an environment left open would close now
+    assert torch.get_num_threads() == 1
+    main(["evaluate", "--checkpoint", str(run / "checkpoint.pt"), "--episodes", "2", "--no-plots"])
+    gc.collect()
+    assert torch.get_num_threads() == 1
 
 
 def test_resume_on_rebuilt_data_is_refused(tmp_path):

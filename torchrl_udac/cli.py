@@ -449,6 +449,18 @@ def _make_eval_env(
     return env
 
 
+def _close_keeping_threads(env) -> None:
+    """Closes an evaluation environment now, not whenever it is garbage-collected, and keeps
+    torch's thread count. TorchRL's batched environments (``SerialEnv``, ``ParallelEnv``) set
+    the count when they close, to the smaller of the count when torchrl was imported and the
+    current count plus their number of environments; left to the collector, a ``--threads 1``
+    command run in a process that goes on (a notebook, the tests) would change the caller's
+    count at some later moment."""
+    threads = torch.get_num_threads()
+    env.close()
+    torch.set_num_threads(threads)
+
+
 def _table(metrics_by_method: dict[str, list[dict[str, float]]], env_id: str):
     from torchrl_udac.envs import NAVIGATION_TASKS
     from torchrl_udac.evaluation import PAPER_RISKY_NAVIGATION, results_table
@@ -649,50 +661,53 @@ def _train(config: TrainConfig) -> dict[str, Any]:
     env = _make_eval_env(
         env_id, config.reward_preset, config.device, stats, config.eval_num_envs, level
     )
-    history_file = output_dir / "eval_history.csv"
-    trainer = OfflineTrainer(
-        loss,
-        buffer,
-        total_steps=config.steps,
-        **method_kwargs,
-        seed=config.seed,
-        device=config.device,
-        logger=_make_logger(config.logger, output_dir),
-        log_interval=config.log_interval,
-        eval_env=env,
-        eval_interval=config.eval_interval,
-        eval_episodes=config.eval_interval_episodes,
-        eval_seed=config.eval_seed,
-        checkpoint_path=checkpoint,
-        checkpoint_interval=config.checkpoint_interval,
-        config=asdict(config),
-        extra={
-            "model": {
-                "observation_dim": obs_dim,
-                "action_dim": act_dim,
-                "action_low": torch.as_tensor(low).expand(act_dim).clone(),
-                "action_high": torch.as_tensor(high).expand(act_dim).clone(),
-                **model_kwargs,
+    try:
+        history_file = output_dir / "eval_history.csv"
+        trainer = OfflineTrainer(
+            loss,
+            buffer,
+            total_steps=config.steps,
+            **method_kwargs,
+            seed=config.seed,
+            device=config.device,
+            logger=_make_logger(config.logger, output_dir),
+            log_interval=config.log_interval,
+            eval_env=env,
+            eval_interval=config.eval_interval,
+            eval_episodes=config.eval_interval_episodes,
+            eval_seed=config.eval_seed,
+            checkpoint_path=checkpoint,
+            checkpoint_interval=config.checkpoint_interval,
+            config=asdict(config),
+            extra={
+                "model": {
+                    "observation_dim": obs_dim,
+                    "action_dim": act_dim,
+                    "action_low": torch.as_tensor(low).expand(act_dim).clone(),
+                    "action_high": torch.as_tensor(high).expand(act_dim).clone(),
+                    **model_kwargs,
+                },
+                "dataset_id": dataset_id,
+                "dataset_sha256": digest,
+                "env_id": env_id,
+                "reward_level": level,
+                "observation_stats": None if stats is None else stats.to_dict(),
             },
-            "dataset_id": dataset_id,
-            "dataset_sha256": digest,
-            "env_id": env_id,
-            "reward_level": level,
-            "observation_stats": None if stats is None else stats.to_dict(),
-        },
-        progress_bar=config.progress,
-        on_evaluation=lambda step, result: _write_csv(history_file, trainer.evaluations),
-    )
-    if config.resume and checkpoint.is_file():
-        print(f"[udac] resuming {checkpoint} at step {trainer.resume()}")
-    start_step = trainer.step
-    run = trainer.train()
-    rate = run["updates_per_second"]
-    steps = f"{run['step']} steps"
-    if start_step:  # a resumed run: this attempt's steps, time and rate
-        steps = f"{run['step'] - start_step} steps (from step {start_step} to {run['step']})"
-    print(f"[udac] {steps} in {run['wall_time']:.1f} s ({rate:.2f} updates/s)")
-    result = trainer.evaluate(config.eval_episodes, record_observations=True)
+            progress_bar=config.progress,
+            on_evaluation=lambda step, result: _write_csv(history_file, trainer.evaluations),
+        )
+        if config.resume and checkpoint.is_file():
+            print(f"[udac] resuming {checkpoint} at step {trainer.resume()}")
+        start_step = trainer.step
+        run = trainer.train()
+        rate = run["updates_per_second"]
+        steps = f"{run['step']} steps"
+        if start_step:  # a resumed run: this attempt's steps, time and rate
+            steps = f"{run['step'] - start_step} steps (from step {start_step} to {run['step']})"
+        print(f"[udac] {steps} in {run['wall_time']:.1f} s ({rate:.2f} updates/s)")
+        result = trainer.evaluate(config.eval_episodes, record_observations=True)
+    finally:
+        _close_keeping_threads(env)
     return _finish(
         result,
         env_id=env_id,
@@ -796,14 +811,17 @@ def _evaluate(args: argparse.Namespace) -> dict[str, Any]:
     extra, config = payload["extra"], payload["config"]
     env = evaluation_env(payload, device=args.device)
     seed = args.seed if args.seed is not None else config.get("eval_seed", 0)
-    result = evaluate_policy(
-        env,
-        actor,
-        num_episodes=args.episodes,
-        seed=seed,
-        record_observations=True,
-        deterministic=not args.stochastic,
-    )
+    try:
+        result = evaluate_policy(
+            env,
+            actor,
+            num_episodes=args.episodes,
+            seed=seed,
+            record_observations=True,
+            deterministic=not args.stochastic,
+        )
+    finally:
+        _close_keeping_threads(env)
     output_dir = Path(args.output_dir) if args.output_dir else path.parent / "evaluation"
     return _finish(
         result,
