@@ -12,7 +12,7 @@ from torchrl_udac.data.minari import load_minari_buffer
 
 def test_every_recipe_has_a_valid_distinct_minari_id():
     ids = {recipes.recipe_dataset_id(name, seed=0) for name in recipes.RECIPES}
-    assert len(ids) == len(recipes.RECIPES) == 11
+    assert len(ids) == len(recipes.RECIPES) == 12
     for dataset_id in ids:
         namespace, _, version = parse_dataset_id(dataset_id)
         assert namespace.startswith("torchrl_udac/") and version == 0
@@ -57,6 +57,21 @@ def test_pointmass_recipe_builds_once_then_is_cached(root, monkeypatch):
     with pytest.raises(AssertionError, match="reused"):
         recipes.build_dataset("riskypointmass", seed=0, budget=50, root=root, force=True)
     assert minari.load_dataset(dataset_id).total_steps == 50  # the failed rebuild left it intact
+
+
+def test_distributional_pointmass_recipe_records_its_behaviour_policy(root):
+    dataset_id = recipes.build_dataset("riskypointmass-dsac", seed=0, budget=50, root=root)
+    assert dataset_id == "torchrl_udac/riskypointmass/dsac-replay-budget50-seed0-v0"
+    rb = load_minari_buffer(dataset_id, root=root)
+    assert len(rb) == 50
+    meta = rb.metadata["torchrl_udac"]
+    assert meta["behavior_policy"].startswith("online distributional SAC")
+    assert meta["sac_config"]["critic"] == "quantile"
+    assert meta["sac_config"]["num_quantiles"] == recipes.DSAC_QUANTILES
+    plain = recipes.build_dataset("riskypointmass", seed=0, budget=50, root=root)
+    assert (
+        load_minari_buffer(plain, root=root).metadata["torchrl_udac"]["sac_config"]["critic"] == "q"
+    )
 
 
 def test_mujoco_levels_share_one_sac_run(root, monkeypatch):

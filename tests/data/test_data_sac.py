@@ -91,3 +91,30 @@ def test_fixed_alpha_stays_fixed_and_learned_alpha_moves():
     assert fixed.updates == 10 and fixed.alpha == pytest.approx(0.2, abs=1e-7)
     learned = train_sac(env, SACConfig(alpha=None, alpha_init=1.0, **common), log=None)
     assert learned.updates == 10 and learned.alpha != pytest.approx(1.0, abs=1e-6)
+
+
+def test_distributional_sac_run_keeps_its_fixed_alpha_and_every_transition():
+    env = make_env(POINTMASS)
+    config = SACConfig(
+        total_steps=20,
+        random_steps=10,
+        steps_per_epoch=10,
+        batch_size=16,
+        hidden_sizes=(16, 16),
+        critic="quantile",
+        num_quantiles=4,
+        log_every=0,
+    )
+    run = train_sac(env, config, log=None)
+    assert run.replay.batch_size == (20,) and run.updates == 10
+    assert run.alpha == pytest.approx(0.2, abs=1e-7)
+    assert run.replay["action"].abs().max() <= 0.1 + 1e-6
+
+
+def test_distributional_config_validation():
+    with pytest.raises(ValueError, match="critic must be one of"):
+        SACConfig(critic="ensemble")
+    with pytest.raises(ValueError, match="fixed entropy weight"):
+        SACConfig(critic="quantile", alpha=None)
+    with pytest.raises(ValueError, match="num_quantiles"):
+        SACConfig(critic="quantile", num_quantiles=0)

@@ -2,12 +2,11 @@
 
 from __future__ import annotations
 
-from statistics import NormalDist
-
 import pytest
 import torch
 from tensordict import TensorDict
 from torchrl.objectives import SoftUpdate
+from toy_critics import mixture_quantile
 
 from torchrl_udac.modules import (
     DiffusionBehaviorModel,
@@ -16,17 +15,6 @@ from torchrl_udac.modules import (
     make_quantile_critic,
 )
 from torchrl_udac.objectives import QuantileCriticLoss
-
-
-def mixture_quantile(tau: float, weights, means, sigma: float) -> float:
-    """Quantile of a Gaussian mixture by bisection on its CDF."""
-    nd = [NormalDist(m, sigma) for m in means]
-    lo, hi = min(means) - 10 * sigma, max(means) + 10 * sigma
-    for _ in range(100):
-        mid = 0.5 * (lo + hi)
-        cdf = sum(w * d.cdf(mid) for w, d in zip(weights, nd))
-        lo, hi = (mid, hi) if cdf < tau else (lo, mid)
-    return 0.5 * (lo + hi)
 
 
 def test_critic_loss_learns_mixture_quantiles():

@@ -1,6 +1,9 @@
-"""Tiny quantile critics whose outputs are known in closed form, shared by the loss tests."""
+"""Tiny quantile critics whose outputs are known in closed form, and the quantiles of a known
+return distribution, shared by the loss tests."""
 
 from __future__ import annotations
+
+from statistics import NormalDist
 
 import torch
 from tensordict.nn import TensorDictModule
@@ -24,3 +27,14 @@ class LinearInAction(nn.Module):
     def forward(self, observation, action, tau):
         slope = (action.unsqueeze(-2) * self.w).sum(-1, keepdim=True)  # [..., 2, 1]
         return tau.unsqueeze(-2) + self.offsets.view(-1, 1) + slope
+
+
+def mixture_quantile(tau: float, weights, means, sigma: float) -> float:
+    """Quantile of a Gaussian mixture by bisection on its CDF."""
+    nd = [NormalDist(m, sigma) for m in means]
+    lo, hi = min(means) - 10 * sigma, max(means) + 10 * sigma
+    for _ in range(100):
+        mid = 0.5 * (lo + hi)
+        cdf = sum(w * d.cdf(mid) for w, d in zip(weights, nd))
+        lo, hi = (mid, hi) if cdf < tau else (lo, mid)
+    return 0.5 * (lo + hi)

@@ -9,6 +9,10 @@ names to them and :func:`build_dataset` is the one entry point.
   risk-neutral SAC (fixed entropy weight 0.2) on ``torchrl_udac/RiskyPointMass-v0``: 1 000
   uniform-random steps, then 99 epochs of 100 steps, one update per step: 10 900 transitions,
   terminations and time-outs stored apart. ``budget`` = transitions.
+* ``riskypointmass-dsac``: the same run with the prior work's distributional behaviour policy,
+  risk-neutral SAC over twin implicit quantile critics
+  (:class:`~torchrl_udac.objectives.DistributionalSACLoss`, :data:`DSAC_QUANTILES` levels per
+  sample), written as ``torchrl_udac/riskypointmass/dsac-replay-seed<seed>-v0``.
 * ``riskyant`` (after CODAC's Risky Ant): the same on ``torchrl_udac/RiskyAnt-v0`` with epochs
   of 200 steps, 1 000 + 5 000 x 200 = 1 000 800 transitions by default (hours of CPU).
 * ``<env>-medium`` / ``<env>-expert`` / ``<env>-mixed`` for env in halfcheetah, hopper,
@@ -49,12 +53,14 @@ from torchrl_udac.data.writer import spaces_from_env, write_minari_dataset
 from torchrl_udac.envs import RISKY_ANT_ID, RISKY_POINTMASS_ID, make_env
 
 __all__ = [
+    "DSAC_QUANTILES",
     "MUJOCO_ENVS",
     "RECIPES",
     "build_dataset",
     "medium_checkpoint",
     "recipe_dataset_id",
     "risky_ant_recipe",
+    "risky_pointmass_dsac_recipe",
     "risky_pointmass_recipe",
     "sac_schedule",
 ]
@@ -62,6 +68,10 @@ __all__ = [
 #: Recipe prefix -> Gymnasium id of the MuJoCo recipes.
 MUJOCO_ENVS = {"halfcheetah": "HalfCheetah-v5", "hopper": "Hopper-v5", "walker2d": "Walker2d-v5"}
 _LEVELS = ("medium", "expert", "mixed")
+#: Quantile levels per sample of the distributional behaviour policy's critic loss. DSAC's IQN
+#: critics use 32; with 256-wide layers per level that is about 1.3 updates/s on one thread here
+#: (a 10 900-step run of about two hours), and 8 keep it near half an hour.
+DSAC_QUANTILES = 8
 
 
 @dataclass(frozen=True)
@@ -74,6 +84,7 @@ class _Spec:
 def _specs() -> dict[str, _Spec]:
     specs = {
         "riskypointmass": _Spec("torchrl_udac/riskypointmass", "sac-replay", 10_900),
+        "riskypointmass-dsac": _Spec("torchrl_udac/riskypointmass", "dsac-replay", 10_900),
         "riskyant": _Spec("torchrl_udac/riskyant", "sac-replay", 1_000_800),
     }
     for env in MUJOCO_ENVS:
@@ -160,6 +171,7 @@ def _replay_recipe(
     budget: int | None = None,
     root: str | os.PathLike | None = None,
     force: bool = False,
+    critic: str = "q",
 ) -> str:
     spec = _spec(recipe)
     budget = spec.default_budget if budget is None else int(budget)
@@ -172,6 +184,8 @@ def _replay_recipe(
         random_steps=random_steps,
         steps_per_epoch=epoch,
         alpha=0.2,
+        critic=critic,
+        **({"num_quantiles": DSAC_QUANTILES} if critic == "quantile" else {}),
         seed=seed,
         log_every=max(epoch, budget // 20),
     )
@@ -179,11 +193,13 @@ def _replay_recipe(
     run = train_sac(env, config)
     episodes = split_episodes(run.replay, incomplete="truncate")
     obs_space, act_space = spaces_from_env(env)
+    kind = "distributional SAC" if critic == "quantile" else "SAC"
+    loss_name = "DistributionalSACLoss" if critic == "quantile" else "torchrl SACLoss"
     metadata = {
         "recipe": recipe,
         "seed": seed,
         "budget": budget,
-        "behavior_policy": "online SAC (risk-neutral, fixed entropy weight 0.2), replay buffer",
+        "behavior_policy": f"online {kind} (risk-neutral, fixed entropy weight 0.2), replay buffer",
         "sac_config": _jsonable(asdict(config)),
         "sac_updates": run.updates,
         "sac_wall_time_s": run.wall_time,
@@ -197,8 +213,8 @@ def _replay_recipe(
         env_id=env_id,
         root=root,
         metadata=metadata,
-        algorithm_name="SAC (torchrl SACLoss), full replay buffer",
-        description=f"Replay buffer of an online SAC run on {env_id} ({budget} transitions).",
+        algorithm_name=f"{kind} ({loss_name}), full replay buffer",
+        description=f"Replay buffer of an online {kind} run on {env_id} ({budget} transitions).",
         force=True,
     )
     return dataset_id
@@ -232,6 +248,30 @@ def risky_pointmass_recipe(
     """
     return _replay_recipe(
         "riskypointmass", RISKY_POINTMASS_ID, 100, seed=seed, budget=budget, root=root, force=force
+    )
+
+
+def risky_pointmass_dsac_recipe(
+    *,
+    seed: int = 0,
+    budget: int | None = None,
+    root: str | os.PathLike | None = None,
+    force: bool = False,
+) -> str:
+    """Risky PointMass dataset of the prior work's behaviour policy: the full replay buffer of a
+    10 900-step risk-neutral distributional SAC run (:data:`DSAC_QUANTILES` levels per sample).
+
+    Same schedule, entropy weight and arguments as :func:`risky_pointmass_recipe`.
+    """
+    return _replay_recipe(
+        "riskypointmass-dsac",
+        RISKY_POINTMASS_ID,
+        100,
+        seed=seed,
+        budget=budget,
+        root=root,
+        force=force,
+        critic="quantile",
     )
 
 
@@ -401,6 +441,7 @@ def _mujoco_recipe(
 def _registry() -> dict[str, Callable[..., str]]:
     recipes: dict[str, Callable[..., str]] = {
         "riskypointmass": risky_pointmass_recipe,
+        "riskypointmass-dsac": risky_pointmass_dsac_recipe,
         "riskyant": risky_ant_recipe,
     }
     for env in MUJOCO_ENVS:

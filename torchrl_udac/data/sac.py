@@ -4,7 +4,9 @@ Risk-neutral SAC with TorchRL's :class:`~torchrl.objectives.SACLoss`: a tanh-Gau
 two Q critics, each a 2 x 256 ReLU MLP (the critics are built separately, so each keeps
 PyTorch's default initialisation), batch 256, one gradient update per environment step after a
 uniform-random warm-up, soft target updates. The entropy weight is fixed (0.2, the CODAC
-recipe) or learned (``alpha=None``). The full replay buffer (every transition, in order, with
+recipe) or learned (``alpha=None``). With ``critic="quantile"`` the critics are twin implicit
+quantile networks and the loss is the risk-neutral distributional SAC of the prior work
+(:class:`~torchrl_udac.objectives.DistributionalSACLoss`, fixed entropy weight only). The full replay buffer (every transition, in order, with
 its trajectory id) is returned so it can be saved as a "replay" dataset, and checkpoints
 (saved atomically) give the "medium"/"expert" behaviour policies.
 """
@@ -30,18 +32,25 @@ from torchrl.modules import MLP, NormalParamExtractor, ProbabilisticActor, TanhN
 from torchrl.objectives import SACLoss, SoftUpdate
 
 from torchrl_udac._atomic import atomic_torch_save
+from torchrl_udac.modules.critic import make_quantile_critic
+from torchrl_udac.objectives.dsac import DistributionalSACLoss
 
 __all__ = [
+    "CRITICS",
     "CheckpointInfo",
     "SACConfig",
     "SACResult",
     "evaluate_policy",
     "load_sac_actor",
+    "make_dsac_critic",
     "make_sac_actor",
     "make_sac_critic",
     "save_sac_checkpoint",
     "train_sac",
 ]
+
+#: Critic kinds of :class:`SACConfig`.
+CRITICS = ("q", "quantile")
 
 
 @dataclass
@@ -61,6 +70,11 @@ class SACConfig:
         tau: soft target update rate.
         alpha: fixed entropy weight; ``None`` learns it (target entropy ``-act_dim``).
         alpha_init: initial entropy weight when it is learned.
+        critic: ``"q"`` (TorchRL's ``SACLoss`` over two Q networks) or ``"quantile"``
+            (:class:`~torchrl_udac.objectives.DistributionalSACLoss` over twin implicit
+            quantile networks, :func:`make_dsac_critic`; needs a fixed ``alpha``).
+        num_quantiles: quantile levels per sample of the ``"quantile"`` critic's loss (its
+            predicted and target levels, and the actor's estimate).
         checkpoint_every: save a checkpoint every this many steps after the warm-up (and at
             the end), when a checkpoint folder is given; ``None`` saves only the final one.
         eval_episodes: deterministic evaluation episodes at each checkpoint (needs an
@@ -84,6 +98,8 @@ class SACConfig:
     tau: float = 0.005
     alpha: float | None = 0.2
     alpha_init: float = 1.0
+    critic: str = "q"
+    num_quantiles: int = 32
     checkpoint_every: int | None = None
     eval_episodes: int = 0
     eval_max_steps: int = 1000
@@ -107,6 +123,15 @@ class SACConfig:
             )
         if self.alpha is not None and self.alpha <= 0:
             raise ValueError(f"alpha must be positive or None (learned), got {self.alpha}.")
+        if self.critic not in CRITICS:
+            raise ValueError(f"critic must be one of {CRITICS}, got {self.critic!r}.")
+        if self.critic == "quantile" and self.alpha is None:
+            raise ValueError(
+                "The distributional (critic='quantile') SAC uses a fixed entropy weight; pass "
+                "alpha > 0 (e.g. 0.2, the CODAC recipe) or use critic='q' to learn it."
+            )
+        if self.num_quantiles < 1:
+            raise ValueError(f"num_quantiles must be at least 1, got {self.num_quantiles}.")
 
 
 @dataclass
@@ -205,6 +230,46 @@ def make_sac_critic(
         device=device,
     )
     return ValueOperator(net, in_keys=["observation", "action"])
+
+
+def make_dsac_critic(
+    obs_dim: int,
+    act_dim: int,
+    hidden_sizes: Sequence[int] = (256, 256),
+    device: str | torch.device = "cpu",
+) -> TensorDictModule:
+    """Twin implicit quantile critics ``(observation, action, tau) -> quantiles [..., 2, n]``.
+
+    The layout of DSAC's quantile network: ``hidden_sizes[:-1]`` ReLU layers embed ``(s, a)``,
+    IQN's cosine embedding of ``tau`` is merged into it by an elementwise product, and one ReLU
+    layer of ``hidden_sizes[-1]`` maps the result to a quantile value, with a LayerNorm before
+    every activation (:class:`~torchrl_udac.modules.QuantileCritic`, whose ``tau`` embedding
+    uses the same ReLU where DSAC's uses a sigmoid).
+
+    Examples:
+        >>> from tensordict import TensorDict
+        >>> critic = make_dsac_critic(4, 2, (16, 16))
+        >>> td = TensorDict(
+        ...     {"observation": torch.zeros(3, 4), "action": torch.zeros(3, 2), "tau": torch.rand(3, 5)},
+        ...     batch_size=[3],
+        ... )
+        >>> critic(td)["quantiles"].shape
+        torch.Size([3, 2, 5])
+    """
+    sizes = [int(h) for h in hidden_sizes]
+    if len(sizes) < 2:
+        raise ValueError(
+            f"The quantile critic needs at least two hidden sizes (embedding and head), got {sizes}."
+        )
+    return make_quantile_critic(
+        obs_dim,
+        act_dim,
+        num_critics=2,
+        feature_sizes=sizes[:-1],
+        head_sizes=sizes[-1:],
+        activation=nn.ReLU,
+        layer_norm=True,
+    ).to(device)
 
 
 def save_sac_checkpoint(
@@ -321,16 +386,26 @@ def train_sac(
     act_dim = int(low.numel())
 
     actor = make_sac_actor(obs_dim, low, high, cfg.hidden_sizes, device=device)
-    critics = [make_sac_critic(obs_dim, act_dim, cfg.hidden_sizes, device=device) for _ in "12"]
-    loss = SACLoss(
-        actor,
-        critics,
-        loss_function="l2",
-        alpha_init=cfg.alpha if cfg.alpha is not None else cfg.alpha_init,
-        fixed_alpha=cfg.alpha is not None,
-        action_spec=action_spec,
-    )
-    loss.make_value_estimator(gamma=cfg.gamma)
+    if cfg.critic == "quantile":
+        loss = DistributionalSACLoss(
+            actor,
+            make_dsac_critic(obs_dim, act_dim, cfg.hidden_sizes, device=device),
+            alpha=cfg.alpha,
+            num_quantiles=cfg.num_quantiles,
+            num_target_quantiles=cfg.num_quantiles,
+            gamma=cfg.gamma,
+        )
+    else:
+        critics = [make_sac_critic(obs_dim, act_dim, cfg.hidden_sizes, device=device) for _ in "12"]
+        loss = SACLoss(
+            actor,
+            critics,
+            loss_function="l2",
+            alpha_init=cfg.alpha if cfg.alpha is not None else cfg.alpha_init,
+            fixed_alpha=cfg.alpha is not None,
+            action_spec=action_spec,
+        )
+        loss.make_value_estimator(gamma=cfg.gamma)
     target_update = SoftUpdate(loss, tau=cfg.tau)
     optim_actor = torch.optim.Adam(loss.actor_network_params.values(True, True), lr=cfg.actor_lr)
     optim_critic = torch.optim.Adam(loss.qvalue_network_params.values(True, True), lr=cfg.critic_lr)

@@ -1,13 +1,16 @@
-"""UDAC's TorchRL loss modules and the pure loss functions under them."""
+"""UDAC's TorchRL loss modules, the distributional SAC that builds its benchmark datasets, and
+the pure loss functions under them."""
 
 from torchrl_udac.objectives.actor import DistortedActorLoss
 from torchrl_udac.objectives.critic import QuantileCriticLoss
 from torchrl_udac.objectives.diffusion import GuidedDiffusionBCLoss
+from torchrl_udac.objectives.dsac import DistributionalSACLoss
 from torchrl_udac.objectives.functional import conservative_gap, huber, quantile_huber_loss
 from torchrl_udac.objectives.udac import UDACLoss
 
 __all__ = [
     "DistortedActorLoss",
+    "DistributionalSACLoss",
     "GuidedDiffusionBCLoss",
     "QuantileCriticLoss",
     "UDACLoss",
