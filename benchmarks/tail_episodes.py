@@ -11,8 +11,10 @@ CVaR_alpha, with where each started and ended:
 * ``last move``: the length of the last step's move. A point held in place by its policy moves
   by about 0 until the time-out; one that is still travelling moves by up to ``0.1 * sqrt(2)``.
 
-A line per checkpoint gives the episodes and the seed and, when the evaluation repeats the
-run's final one, whether the returns equal those of its ``results.json``. Positions are read from the raw observations, so runs that
+A line per checkpoint gives the episodes and the seed, where its time-outs (every episode of
+100 steps, not only the tail's) end, the most common end positions first, to two decimals, and,
+when the evaluation repeats the run's final one, whether the returns equal those of its
+``results.json``. Positions are read from the raw observations, so runs that
 normalise their observations are refused.
 
 Usage::
@@ -64,6 +66,28 @@ def tail_rows(result: EvaluationResult, alpha: float) -> list[dict[str, object]]
     return rows
 
 
+def time_out_ends(result: EvaluationResult, horizon: int = 100) -> list[tuple[tuple, int]]:
+    """Where the episodes of ``horizon`` steps (the time-outs) end, rounded to two decimals:
+    ``[(position, count), ...]``, the most common first (ties by position)."""
+    if result.observations is None:
+        raise ValueError("the evaluation must record observations (record_observations=True).")
+    counts: dict[tuple, int] = {}
+    for index in np.flatnonzero(np.asarray(result.lengths) >= horizon):
+        end = np.asarray(result.observations[index])[-1, :2]
+        key = tuple(round(float(v), 2) + 0.0 for v in end)
+        counts[key] = counts.get(key, 0) + 1
+    return sorted(counts.items(), key=lambda item: (-item[1], item[0]))
+
+
+def format_ends(ends: Sequence[tuple[tuple, int]]) -> str:
+    """``"3 time-outs: 2 at (0.00, 1.00), 1 at (0.10, 0.00)"``, or ``"no time-out"``."""
+    if not ends:
+        return "no time-out"
+    total = sum(count for _, count in ends)
+    where = ", ".join(f"{count} at {_position(p)}" for p, count in ends)
+    return f"{total} time-out{'s' if total > 1 else ''}: {where}"
+
+
 def _position(p: tuple[float, float]) -> str:
     return f"({p[0]:.2f}, {p[1]:.2f})"
 
@@ -113,7 +137,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             config.get("eval_episodes", 100),
             config.get("eval_seed", 0),
         )
-        notes.append(f"{path}: {episodes} episodes, seed {seed}.")
+        notes.append(
+            f"{path}: {episodes} episodes, seed {seed}; {format_ends(time_out_ends(result))}."
+        )
         if repeats and results.is_file():
             recorded = json.loads(results.read_text())["returns"]
             same = len(recorded) == result.num_episodes and np.allclose(

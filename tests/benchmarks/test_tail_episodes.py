@@ -50,6 +50,24 @@ def test_tail_rows_of_a_known_evaluation(script):
         script.tail_rows(EvaluationResult(result.returns, result.lengths, result.terminated), 0.1)
 
 
+def test_time_outs_are_counted_where_they_end(script):
+    ends = [(0.0, 1.0), (0.1, 0.001), (0.004, 0.996), (0.5, 0.5)]
+    result = EvaluationResult(
+        returns=np.array([-100.0, -10.0, -99.0, -30.0, -2.0]),
+        lengths=np.array([100, 100, 100, 100, 7]),
+        terminated=np.array([False, False, False, False, True]),
+        observations=[_path((0.3, 0.3), end) for end in ends] + [_path((0.2, 0.2), (0.1, 0.1))],
+    )
+    found = script.time_out_ends(result)
+    assert found == [((0.0, 1.0), 2), ((0.1, 0.0), 1), ((0.5, 0.5), 1)]
+    assert script.format_ends(found) == (
+        "4 time-outs: 2 at (0.00, 1.00), 1 at (0.10, 0.00), 1 at (0.50, 0.50)"
+    )
+    assert script.format_ends([]) == "no time-out"
+    with pytest.raises(ValueError, match="record observations"):
+        script.time_out_ends(EvaluationResult(result.returns, result.lengths, result.terminated))
+
+
 def test_repeats_a_trained_run_evaluation(script, datasets_root, tmp_path, capsys):  # noqa: F811
     checkpoint = tiny_checkpoint(datasets_root, tmp_path / "run")
     capsys.readouterr()
@@ -60,7 +78,7 @@ def test_repeats_a_trained_run_evaluation(script, datasets_root, tmp_path, capsy
     assert "The returns equal those of" in out  # the run's own final evaluation, repeated
     assert script.main([checkpoint, "--seed", "12345", "--episodes", "3"]) == 0
     out = capsys.readouterr().out
-    assert "3 episodes, seed 12345." in out and "The returns" not in out  # not the run's
+    assert "3 episodes, seed 12345; " in out and "The returns" not in out  # not the run's
     with pytest.raises(SystemExit):
         script.main([checkpoint, "--alpha", "0"])
     normalised = tiny_checkpoint(datasets_root, tmp_path / "normalised", "--normalize-observations")
