@@ -8,7 +8,7 @@ from tensordict import TensorDict
 
 from torchrl_udac.data.episodes import split_episodes
 from torchrl_udac.data.minari import load_minari_buffer
-from torchrl_udac.data.sac import SACConfig, load_sac_actor, train_sac
+from torchrl_udac.data.sac import SACConfig, load_sac_actor, make_dsac_critic, train_sac
 from torchrl_udac.data.writer import spaces_from_env, write_minari_dataset
 from torchrl_udac.envs import make_env
 
@@ -118,3 +118,5 @@ def test_distributional_config_validation():
         SACConfig(critic="quantile", alpha=None)
     with pytest.raises(ValueError, match="num_quantiles"):
         SACConfig(critic="quantile", num_quantiles=0)
+    with pytest.raises(ValueError, match="two or more hidden sizes"):
+        make_dsac_critic(4, 2, (16,))

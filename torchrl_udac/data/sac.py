@@ -6,9 +6,10 @@ PyTorch's default initialisation), batch 256, one gradient update per environmen
 uniform-random warm-up, soft target updates. The entropy weight is fixed (0.2, the CODAC
 recipe) or learned (``alpha=None``). With ``critic="quantile"`` the critics are twin implicit
 quantile networks and the loss is the risk-neutral distributional SAC of the prior work
-(:class:`~torchrl_udac.objectives.DistributionalSACLoss`, fixed entropy weight only). The full replay buffer (every transition, in order, with
-its trajectory id) is returned so it can be saved as a "replay" dataset, and checkpoints
-(saved atomically) give the "medium"/"expert" behaviour policies.
+(:class:`~torchrl_udac.objectives.DistributionalSACLoss`, fixed entropy weight only). The full
+replay buffer (every transition, in order, with its trajectory id) is returned so it can be
+saved as a "replay" dataset, and checkpoints (saved atomically) give the "medium"/"expert"
+behaviour policies.
 """
 
 from __future__ import annotations
@@ -259,7 +260,7 @@ def make_dsac_critic(
     sizes = [int(h) for h in hidden_sizes]
     if len(sizes) < 2:
         raise ValueError(
-            f"The quantile critic needs at least two hidden sizes (embedding and head), got {sizes}."
+            f"The quantile critic needs two or more hidden sizes (embedding, head), got {sizes}."
         )
     return make_quantile_critic(
         obs_dim,
