@@ -6,8 +6,9 @@ import torch
 from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from tensordict.utils import NestedKey, unravel_key
+from torchrl.objectives.utils import ValueEstimators
 
-from torchrl_udac.objectives.functional import REDUCTIONS
+from torchrl_udac.objectives.functional import REDUCTIONS, quantile_huber_loss
 
 
 def evaluate_quantiles(
@@ -73,3 +74,62 @@ def share_behavior_with_target(loss, actor_name: str = "actor_network") -> None:
         return
     for key, value in source["behavior"].items(True, True):
         target.set(("behavior", *((key,) if isinstance(key, str) else key)), value.data)
+
+
+class TD0QuantileTargets:
+    """What the distributional TD losses share: their input keys (a transition's observation and
+    action, and its next observation, reward, done and terminated flags), one-step (TD0) targets
+    only, and the quantile Huber loss of every critic against the same targets.
+
+    A mixin for :class:`~torchrl.objectives.LossModule` subclasses with ``tensor_keys``,
+    ``gamma`` and ``kappa`` attributes.
+    """
+
+    @property
+    def in_keys(self):
+        keys = self.tensor_keys
+        return [
+            keys.observation,
+            keys.action,
+            next_key(keys.observation),
+            next_key(keys.reward),
+            next_key(keys.done),
+            next_key(keys.terminated),
+        ]
+
+    def make_value_estimator(self, value_type: ValueEstimators | None = None, **hyperparams):
+        """Only TD(0) targets are supported for the distributional critic (``gamma=...``)."""
+        value_type = ValueEstimators.TD0 if value_type is None else value_type
+        if value_type != ValueEstimators.TD0:
+            raise NotImplementedError(
+                f"{type(self).__name__} builds one-step (TD0) distributional targets; "
+                f"{value_type} is not supported."
+            )
+        gamma = hyperparams.pop("gamma", self.gamma)
+        if hyperparams:
+            raise TypeError(f"Unknown value-estimator hyperparameters {sorted(hyperparams)}.")
+        self.gamma = float(gamma)
+        self.value_type = value_type
+
+    def next_transition(self, tensordict: TensorDictBase):
+        """``(next observation, reward, terminated)``; ``done`` stands in for a missing
+        ``terminated``."""
+        keys = self.tensor_keys
+        terminated = tensordict.get(next_key(keys.terminated), None)
+        if terminated is None:
+            terminated = get_next(tensordict, keys.done)
+        return get_next(tensordict, keys.observation), get_next(tensordict, keys.reward), terminated
+
+    def critics_quantile_loss(
+        self, quantiles: torch.Tensor, target: torch.Tensor, tau: torch.Tensor
+    ) -> torch.Tensor:
+        """The quantile Huber loss of each critic's ``quantiles [..., E, N]`` (levels
+        ``tau [..., N]``) against the shared ``target [..., K]``, summed over critics: ``[...]``."""
+        batch, num_critics = target.shape[:-1], quantiles.shape[-2]
+        return quantile_huber_loss(
+            quantiles,
+            target.unsqueeze(-2).expand(*batch, num_critics, target.shape[-1]),
+            tau.unsqueeze(-2).expand_as(quantiles),
+            kappa=self.kappa,
+            reduction="none",
+        ).sum(-1)

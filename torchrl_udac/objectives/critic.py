@@ -14,19 +14,18 @@ from torchrl.objectives.value.functional import td0_return_estimate
 
 from torchrl_udac.modules.actor import PerturbationActor
 from torchrl_udac.objectives._common import (
+    TD0QuantileTargets,
     check_reduction,
     evaluate_quantiles,
     get_key,
-    get_next,
-    next_key,
     share_behavior_with_target,
 )
-from torchrl_udac.objectives.functional import conservative_gap, quantile_huber_loss
+from torchrl_udac.objectives.functional import conservative_gap
 
 __all__ = ["QuantileCriticLoss"]
 
 
-class QuantileCriticLoss(LossModule):
+class QuantileCriticLoss(TD0QuantileTargets, LossModule):
     """Distributional TD loss of twin implicit quantile critics (UDAC, Chen et al.).
 
     From "Diffusion Policies for Risk-Averse Behavior Modeling in Offline Reinforcement Learning"
@@ -217,43 +216,13 @@ class QuantileCriticLoss(LossModule):
         keys = ["loss_qvalue", "quantile_mean", "target_quantile_mean", "td_error"]
         return keys + (self._conservative_keys if self.conservative_weight > 0 else [])
 
-    @property
-    def in_keys(self):
-        keys = self.tensor_keys
-        return [
-            keys.observation,
-            keys.action,
-            next_key(keys.observation),
-            next_key(keys.reward),
-            next_key(keys.done),
-            next_key(keys.terminated),
-        ]
-
-    def make_value_estimator(self, value_type: ValueEstimators | None = None, **hyperparams):
-        """Only TD(0) targets are supported for the distributional critic (``gamma=...``)."""
-        value_type = ValueEstimators.TD0 if value_type is None else value_type
-        if value_type != ValueEstimators.TD0:
-            raise NotImplementedError(
-                f"{type(self).__name__} builds one-step (TD0) distributional targets; "
-                f"{value_type} is not supported."
-            )
-        gamma = hyperparams.pop("gamma", self.gamma)
-        if hyperparams:
-            raise TypeError(f"Unknown value-estimator hyperparameters {sorted(hyperparams)}.")
-        self.gamma = float(gamma)
-        self.value_type = value_type
-
     def target_quantiles(self, tensordict: TensorDictBase) -> torch.Tensor:
         """``y_j = r + gamma (1 - terminated) min_k Z'_k(s', pi_target(s'); tau'_j)``: ``[..., K]``.
 
         For multi-step transitions (a ``steps_to_next_obs`` entry ``m``), ``r`` is their
         discounted reward sum and the discount is ``gamma^m``."""
         keys = self.tensor_keys
-        next_obs = get_next(tensordict, keys.observation)
-        reward = get_next(tensordict, keys.reward)
-        terminated = tensordict.get(next_key(keys.terminated), None)
-        if terminated is None:
-            terminated = get_next(tensordict, keys.done)
+        next_obs, reward, terminated = self.next_transition(tensordict)
         batch = next_obs.shape[:-1]
         with torch.no_grad():
             beta = self.actor_network.sample_behavior(next_obs)
@@ -324,14 +293,7 @@ class QuantileCriticLoss(LossModule):
         batch = obs.shape[:-1]
         tau = torch.rand(*batch, self.num_quantiles, device=obs.device)
         quantiles = evaluate_quantiles(self.qvalue_network, keys, obs, action, tau)  # [..., E, N]
-        num_critics = quantiles.shape[-2]
-        loss = quantile_huber_loss(
-            quantiles,
-            target.unsqueeze(-2).expand(*batch, num_critics, target.shape[-1]),
-            tau.unsqueeze(-2).expand_as(quantiles),
-            kappa=self.kappa,
-            reduction="none",
-        ).sum(-1)
+        loss = self.critics_quantile_loss(quantiles, target, tau)
         metadata = {
             "quantile_mean": quantiles.detach().mean(),
             "target_quantile_mean": target.mean(),

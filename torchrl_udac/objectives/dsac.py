@@ -16,18 +16,16 @@ from torchrl.objectives.utils import ValueEstimators
 from torchrl.objectives.value.functional import td0_return_estimate
 
 from torchrl_udac.objectives._common import (
+    TD0QuantileTargets,
     check_reduction,
     evaluate_quantiles,
     get_key,
-    get_next,
-    next_key,
 )
-from torchrl_udac.objectives.functional import quantile_huber_loss
 
 __all__ = ["DistributionalSACLoss"]
 
 
-class DistributionalSACLoss(LossModule):
+class DistributionalSACLoss(TD0QuantileTargets, LossModule):
     """Soft actor-critic with twin implicit quantile critics, risk-neutral (DSAC).
 
     The online behaviour policy of the prior work's Risky PointMass and Risky Ant datasets
@@ -169,32 +167,6 @@ class DistributionalSACLoss(LossModule):
     def alpha(self) -> torch.Tensor:
         return self.log_alpha.exp()
 
-    @property
-    def in_keys(self):
-        keys = self.tensor_keys
-        return [
-            keys.observation,
-            keys.action,
-            next_key(keys.observation),
-            next_key(keys.reward),
-            next_key(keys.done),
-            next_key(keys.terminated),
-        ]
-
-    def make_value_estimator(self, value_type: ValueEstimators | None = None, **hyperparams):
-        """Only TD(0) targets are supported for the distributional critic (``gamma=...``)."""
-        value_type = ValueEstimators.TD0 if value_type is None else value_type
-        if value_type != ValueEstimators.TD0:
-            raise NotImplementedError(
-                f"{type(self).__name__} builds one-step (TD0) distributional targets; "
-                f"{value_type} is not supported."
-            )
-        gamma = hyperparams.pop("gamma", self.gamma)
-        if hyperparams:
-            raise TypeError(f"Unknown value-estimator hyperparameters {sorted(hyperparams)}.")
-        self.gamma = float(gamma)
-        self.value_type = value_type
-
     def sample_action(self, observation: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """A reparameterised action ``a ~ pi(. | s)`` and ``log pi(a | s)`` (shape ``[...]``).
 
@@ -215,11 +187,7 @@ class DistributionalSACLoss(LossModule):
         """``y_j = r + gamma (1 - terminated) (min_k Z'_k(s', a'; tau'_j) - alpha log pi(a'|s'))``
         with ``a' ~ pi(. | s')``: ``[..., K]``."""
         keys = self.tensor_keys
-        next_obs = get_next(tensordict, keys.observation)
-        reward = get_next(tensordict, keys.reward)
-        terminated = tensordict.get(next_key(keys.terminated), None)
-        if terminated is None:
-            terminated = get_next(tensordict, keys.done)
+        next_obs, reward, terminated = self.next_transition(tensordict)
         batch = next_obs.shape[:-1]
         with torch.no_grad():
             next_action, next_log_prob = self.sample_action(next_obs)
@@ -240,14 +208,7 @@ class DistributionalSACLoss(LossModule):
         batch = obs.shape[:-1]
         tau = torch.rand(*batch, self.num_quantiles, device=obs.device)
         quantiles = evaluate_quantiles(self.qvalue_network, keys, obs, action, tau)  # [..., E, N]
-        num_critics = quantiles.shape[-2]
-        loss = quantile_huber_loss(
-            quantiles,
-            target.unsqueeze(-2).expand(*batch, num_critics, target.shape[-1]),
-            tau.unsqueeze(-2).expand_as(quantiles),
-            kappa=self.kappa,
-            reduction="none",
-        ).sum(-1)
+        loss = self.critics_quantile_loss(quantiles, target, tau)
         metadata = {
             "quantile_mean": quantiles.detach().mean(),
             "target_quantile_mean": target.mean(),
