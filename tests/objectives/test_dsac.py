@@ -11,7 +11,7 @@ from tensordict import TensorDict
 from torch import nn
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.objectives import SoftUpdate
-from toy_critics import as_critic, mixture_quantile
+from toy_critics import as_critic, assert_learns_mixture_quantiles
 
 from torchrl_udac.data import make_dsac_critic, make_sac_actor
 from torchrl_udac.objectives import DistributionalSACLoss
@@ -140,44 +140,10 @@ def test_critic_learns_the_quantiles_of_a_known_reward_distribution():
     """One-step episodes (terminated): the target is the reward, drawn from
     0.3 N(-4, 0.5^2) + 0.7 N(2, 0.5^2), whatever the policy and its entropy."""
     torch.manual_seed(0)
-    weights, means, sigma = (0.3, 0.7), (-4.0, 2.0), 0.5
     actor = make_sac_actor(1, -torch.ones(1), torch.ones(1), (8,))
     critic = make_dsac_critic(1, 1, (32, 32))
     loss = DistributionalSACLoss(actor, critic, num_quantiles=32, num_target_quantiles=8, kappa=0.1)
-    opt = torch.optim.Adam(critic.parameters(), lr=3e-3)
-    n = 128
-    for _ in range(1000):
-        comp = (torch.rand(n, 1) < weights[0]).float()
-        reward = comp * means[0] + (1 - comp) * means[1] + sigma * torch.randn(n, 1)
-        td = TensorDict(
-            {
-                "observation": torch.zeros(n, 1),
-                "action": torch.zeros(n, 1),
-                ("next", "observation"): torch.zeros(n, 1),
-                ("next", "reward"): reward,
-                ("next", "done"): torch.ones(n, 1, dtype=torch.bool),
-                ("next", "terminated"): torch.ones(n, 1, dtype=torch.bool),
-            },
-            batch_size=[n],
-        )
-        opt.zero_grad()
-        loss(td)["loss_qvalue"].backward()
-        opt.step()
-    levels = [0.05, 0.15, 0.5, 0.75, 0.95]
-    with torch.no_grad():
-        td = TensorDict(
-            {
-                "observation": torch.zeros(1, 1),
-                "action": torch.zeros(1, 1),
-                "tau": torch.tensor([levels]),
-            },
-            batch_size=[1],
-        )
-        learned = critic(td)["quantiles"][0]
-    for k, tau in enumerate(levels):
-        expected = mixture_quantile(tau, weights, means, sigma)
-        for member in range(2):
-            assert learned[member, k].item() == pytest.approx(expected, abs=0.35), (tau, member)
+    assert_learns_mixture_quantiles(loss, critic)
 
 
 @pytest.mark.parametrize(
