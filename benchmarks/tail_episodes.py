@@ -14,8 +14,9 @@ CVaR_alpha, with where each started and ended:
 A line per checkpoint gives the episodes and the seed, where its time-outs (every episode of
 100 steps, not only the tail's) end, the most common end positions first, to two decimals, and,
 when the evaluation repeats the run's final one, whether the returns equal those of its
-``results.json``. Positions are read from the raw observations, so runs that
-normalise their observations are refused.
+``results.json``. Every evaluation runs on the run's torch thread count (its ``--threads``):
+another count rounds the networks' sums differently, which can move the returns. Positions are
+read from the raw observations, so runs that normalise their observations are refused.
 
 Usage::
 
@@ -32,7 +33,7 @@ from pathlib import Path
 
 import numpy as np
 
-from torchrl_udac.cli import evaluation_env, load_trained
+from torchrl_udac.cli import evaluation_env, load_trained, torch_threads
 from torchrl_udac.envs import RISKY_POINTMASS_ID
 from torchrl_udac.evaluation import EvaluationResult, evaluate_policy, num_tail_episodes
 
@@ -122,15 +123,16 @@ def main(argv: Sequence[str] | None = None) -> int:
             parser.error(f"{path} normalises its observations; positions need raw observations.")
         episodes = args.episodes or config.get("eval_episodes", 100)
         seed = args.seed if args.seed is not None else config.get("eval_seed", 0)
-        result = evaluate_policy(
-            evaluation_env(payload),
-            policy,
-            num_episodes=episodes,
-            seed=seed,
-            deterministic=not args.stochastic,
-            record_observations=True,
-            alpha=args.alpha,
-        )
+        with torch_threads(config.get("threads")):
+            result = evaluate_policy(
+                evaluation_env(payload),
+                policy,
+                num_episodes=episodes,
+                seed=seed,
+                deterministic=not args.stochastic,
+                record_observations=True,
+                alpha=args.alpha,
+            )
         lines += format_rows(path, tail_rows(result, args.alpha))
         results = Path(path).parent / "results.json"
         repeats = not args.stochastic and (episodes, seed) == (

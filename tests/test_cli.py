@@ -9,7 +9,14 @@ import pytest
 import torch
 import torchrl
 
-from torchrl_udac.cli import DEFAULT_STEPS, TrainConfig, build_parser, load_trained, main
+from torchrl_udac.cli import (
+    DEFAULT_STEPS,
+    TrainConfig,
+    build_parser,
+    load_trained,
+    main,
+    torch_threads,
+)
 from torchrl_udac.data import (
     build_environment,
     collect_episodes,
@@ -182,6 +189,39 @@ def test_commands_close_their_environments_and_keep_the_thread_count(
     main(["evaluate", "--checkpoint", str(run / "checkpoint.pt"), "--episodes", "2", "--no-plots"])
     gc.collect()
     assert torch.get_num_threads() == 1
+
+
+def test_torch_threads_sets_the_count_for_the_block_and_restores_it():
+    assert torch.get_num_threads() == 1
+    with torch_threads(2):
+        assert torch.get_num_threads() == 2
+    assert torch.get_num_threads() == 1
+    with torch_threads(None):  # None: the current count
+        assert torch.get_num_threads() == 1
+    with pytest.raises(RuntimeError), torch_threads(2):
+        raise RuntimeError
+    assert torch.get_num_threads() == 1  # restored on an error too
+
+
+def test_evaluate_runs_on_the_run_thread_count(datasets_root, tmp_path, monkeypatch):
+    import torchrl_udac.evaluation as evaluation
+
+    run = tmp_path / "run"
+    argv = ["train", *TINY, "--datasets-root", datasets_root, "--output-dir", str(run)]
+    main([*argv, "--steps", "2", "--no-plots", "--eval-interval", "0", "--threads", "2"])
+    torch.set_num_threads(1)
+    counts, evaluate_policy = [], evaluation.evaluate_policy
+
+    def recording(*args, **kwargs):
+        counts.append(torch.get_num_threads())
+        return evaluate_policy(*args, **kwargs)
+
+    monkeypatch.setattr(evaluation, "evaluate_policy", recording)
+    base = ["evaluate", "--checkpoint", str(run / "checkpoint.pt"), "--episodes", "2", "--no-plots"]
+    main(base)  # the run's --threads 2
+    main([*base, "--threads", "1"])
+    assert counts == [2, 1]
+    assert torch.get_num_threads() == 1  # the caller's count is back
 
 
 def test_resume_on_rebuilt_data_is_refused(tmp_path):

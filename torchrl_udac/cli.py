@@ -20,7 +20,8 @@ import io
 import json
 import os
 import sys
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
+from contextlib import contextmanager
 from dataclasses import asdict, dataclass, fields
 from functools import partial
 from pathlib import Path
@@ -356,6 +357,13 @@ def build_parser() -> argparse.ArgumentParser:
     evaluate.add_argument("--seed", type=int, default=None, help="default: the run's eval seed")
     evaluate.add_argument("--output-dir", default=None, help="default: <run>/evaluation")
     evaluate.add_argument("--device", default="cpu")
+    evaluate.add_argument(
+        "--threads",
+        type=optional(int),
+        default=None,
+        help="torch threads (default: the run's --threads, so that its final evaluation repeats "
+        "to the last digit)",
+    )
     evaluate.add_argument("--guidance-scale", type=optional(float), default=None)
     evaluate.add_argument("--plots", action=argparse.BooleanOptionalAction, default=True)
     evaluate.add_argument(
@@ -447,6 +455,20 @@ def _make_eval_env(
     if stats is not None:
         env = TransformedEnv(env, observation_norm_transform(stats))
     return env
+
+
+@contextmanager
+def torch_threads(count: int | None) -> Iterator[None]:
+    """Runs the block on ``count`` torch threads (``None``: the current count), then restores the
+    count it found. Evaluating a checkpoint on its run's ``--threads`` repeats the run's numbers:
+    another count rounds the networks' sums differently, which can move the returns."""
+    before = torch.get_num_threads()
+    if count:
+        torch.set_num_threads(count)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
 
 
 def _close_keeping_threads(env) -> None:
@@ -811,15 +833,17 @@ def _evaluate(args: argparse.Namespace) -> dict[str, Any]:
     extra, config = payload["extra"], payload["config"]
     env = evaluation_env(payload, device=args.device)
     seed = args.seed if args.seed is not None else config.get("eval_seed", 0)
+    threads = args.threads if args.threads is not None else config.get("threads")
     try:
-        result = evaluate_policy(
-            env,
-            actor,
-            num_episodes=args.episodes,
-            seed=seed,
-            record_observations=True,
-            deterministic=not args.stochastic,
-        )
+        with torch_threads(threads):
+            result = evaluate_policy(
+                env,
+                actor,
+                num_episodes=args.episodes,
+                seed=seed,
+                record_observations=True,
+                deterministic=not args.stochastic,
+            )
     finally:
         _close_keeping_threads(env)
     output_dir = Path(args.output_dir) if args.output_dir else path.parent / "evaluation"

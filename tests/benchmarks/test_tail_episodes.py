@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+import torch
 
 from tests.benchmark_scripts import imported_benchmark, tiny_checkpoint
 from tests.test_cli import datasets_root  # noqa: F401  (the tiny dataset fixture)
@@ -84,3 +85,19 @@ def test_repeats_a_trained_run_evaluation(script, datasets_root, tmp_path, capsy
     normalised = tiny_checkpoint(datasets_root, tmp_path / "normalised", "--normalize-observations")
     with pytest.raises(SystemExit):
         script.main([normalised])
+
+
+def test_evaluates_on_the_run_thread_count(script, datasets_root, tmp_path, monkeypatch, capsys):  # noqa: F811
+    checkpoint = tiny_checkpoint(datasets_root, tmp_path / "run", "--threads", "2")
+    torch.set_num_threads(1)
+    counts, evaluate_policy = [], script.evaluate_policy
+
+    def recording(*args, **kwargs):
+        counts.append(torch.get_num_threads())
+        return evaluate_policy(*args, **kwargs)
+
+    monkeypatch.setattr(script, "evaluate_policy", recording)
+    capsys.readouterr()
+    assert script.main([checkpoint]) == 0
+    assert counts == [2] and torch.get_num_threads() == 1
+    assert "The returns equal those of" in capsys.readouterr().out
