@@ -201,6 +201,8 @@ def test_torch_threads_sets_the_count_for_the_block_and_restores_it():
     with pytest.raises(RuntimeError), torch_threads(2):
         raise RuntimeError
     assert torch.get_num_threads() == 1  # restored on an error too
+    with pytest.raises(ValueError, match="must be positive"), torch_threads(-2):
+        pass
 
 
 def test_evaluate_runs_on_the_run_thread_count(datasets_root, tmp_path, monkeypatch):

@@ -361,8 +361,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--threads",
         type=optional(int),
         default=None,
-        help="torch threads (default: the run's --threads, so that its final evaluation repeats "
-        "to the last digit)",
+        help="torch threads (default: the run's --threads, so that on the machine that trained "
+        "it the run's final evaluation repeats exactly)",
     )
     evaluate.add_argument("--guidance-scale", type=optional(float), default=None)
     evaluate.add_argument("--plots", action=argparse.BooleanOptionalAction, default=True)
@@ -459,9 +459,12 @@ def _make_eval_env(
 
 @contextmanager
 def torch_threads(count: int | None) -> Iterator[None]:
-    """Runs the block on ``count`` torch threads (``None``: the current count), then restores the
-    count it found. Evaluating a checkpoint on its run's ``--threads`` repeats the run's numbers:
-    another count rounds the networks' sums differently, which can move the returns."""
+    """Runs the block on ``count`` torch threads (``None`` or 0: the current count, as ``udac
+    train`` reads ``--threads``), then restores the count it found. Evaluating a checkpoint on its
+    run's ``--threads`` repeats the run's numbers on the machine that trained it: another count
+    rounds the networks' sums differently, which can move the returns."""
+    if count is not None and count < 0:
+        raise ValueError(f"The torch thread count must be positive (or 0: keep it), got {count}.")
     before = torch.get_num_threads()
     if count:
         torch.set_num_threads(count)
