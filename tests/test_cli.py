@@ -205,6 +205,19 @@ def test_torch_threads_sets_the_count_for_the_block_and_restores_it():
         pass
 
 
+def record_evaluation_threads(monkeypatch, module) -> list[int]:
+    """Patches ``module.evaluate_policy`` to note torch's thread count at each call; returns the
+    list it appends to."""
+    counts, evaluate_policy = [], module.evaluate_policy
+
+    def recording(*args, **kwargs):
+        counts.append(torch.get_num_threads())
+        return evaluate_policy(*args, **kwargs)
+
+    monkeypatch.setattr(module, "evaluate_policy", recording)
+    return counts
+
+
 def test_evaluate_runs_on_the_run_thread_count(datasets_root, tmp_path, monkeypatch):
     import torchrl_udac.evaluation as evaluation
 
@@ -212,13 +225,7 @@ def test_evaluate_runs_on_the_run_thread_count(datasets_root, tmp_path, monkeypa
     argv = ["train", *TINY, "--datasets-root", datasets_root, "--output-dir", str(run)]
     main([*argv, "--steps", "2", "--no-plots", "--eval-interval", "0", "--threads", "2"])
     torch.set_num_threads(1)
-    counts, evaluate_policy = [], evaluation.evaluate_policy
-
-    def recording(*args, **kwargs):
-        counts.append(torch.get_num_threads())
-        return evaluate_policy(*args, **kwargs)
-
-    monkeypatch.setattr(evaluation, "evaluate_policy", recording)
+    counts = record_evaluation_threads(monkeypatch, evaluation)
     base = ["evaluate", "--checkpoint", str(run / "checkpoint.pt"), "--episodes", "2", "--no-plots"]
     main(base)  # the run's --threads 2
     main([*base, "--threads", "1"])

@@ -7,7 +7,10 @@ import pytest
 import torch
 
 from tests.benchmark_scripts import imported_benchmark, tiny_checkpoint
-from tests.test_cli import datasets_root  # noqa: F401  (the tiny dataset fixture)
+from tests.test_cli import (
+    datasets_root,  # noqa: F401  (the tiny dataset fixture)
+    record_evaluation_threads,
+)
 from torchrl_udac.evaluation import EvaluationResult
 
 
@@ -90,13 +93,7 @@ def test_repeats_a_trained_run_evaluation(script, datasets_root, tmp_path, capsy
 def test_evaluates_on_the_run_thread_count(script, datasets_root, tmp_path, monkeypatch, capsys):  # noqa: F811
     checkpoint = tiny_checkpoint(datasets_root, tmp_path / "run", "--threads", "2")
     torch.set_num_threads(1)
-    counts, evaluate_policy = [], script.evaluate_policy
-
-    def recording(*args, **kwargs):
-        counts.append(torch.get_num_threads())
-        return evaluate_policy(*args, **kwargs)
-
-    monkeypatch.setattr(script, "evaluate_policy", recording)
+    counts = record_evaluation_threads(monkeypatch, script)
     capsys.readouterr()
     assert script.main([checkpoint]) == 0
     assert counts == [2] and torch.get_num_threads() == 1
