@@ -301,6 +301,7 @@ def test_actor_warmup_delays_the_actor_updates(datasets_root, tmp_path):
         (["--actor-warmup-steps", "3"], "leaves no actor update in --steps 4"),
         (["--distortion-params", "[0.1]"], "--distortion-params must be a JSON object"),
         (["--distortion-params", "{alpha: 0.1}"], "--distortion-params must be a JSON object"),
+        (["--threads", "-1"], "--threads must be positive"),
     ],
 )  # fmt: skip
 def test_bad_flags_are_refused_before_the_dataset_or_the_run_folder(tmp_path, flags, message):

@@ -211,6 +211,10 @@ class TrainConfig:
         """
         from torchrl_udac.baselines import is_baseline
 
+        if self.threads is not None and self.threads < 0:
+            raise ValueError(
+                f"--threads must be positive (or 0: torch's default), got {self.threads}."
+            )
         method = self.method_key
         baseline = is_baseline(method)
         if baseline and self.n_step != 1:
