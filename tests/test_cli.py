@@ -218,13 +218,27 @@ def record_evaluation_threads(monkeypatch, module) -> list[int]:
     return counts
 
 
+def test_train_runs_on_its_thread_count_and_gives_the_caller_its_own_back(
+    datasets_root, tmp_path, monkeypatch
+):
+    import torchrl_udac.trainers.offline as offline
+
+    counts = record_evaluation_threads(monkeypatch, offline)
+    run = tmp_path / "run"
+    argv = ["train", *TINY, "--datasets-root", datasets_root, "--output-dir", str(run)]
+    assert torch.get_num_threads() == 1
+    main([*argv, "--steps", "2", "--no-plots", "--eval-interval", "0", "--threads", "2"])
+    assert counts == [2]  # the final evaluation ran inside the run, on its --threads
+    assert torch.get_num_threads() == 1
+
+
 def test_evaluate_runs_on_the_run_thread_count(datasets_root, tmp_path, monkeypatch):
     import torchrl_udac.evaluation as evaluation
 
     run = tmp_path / "run"
     argv = ["train", *TINY, "--datasets-root", datasets_root, "--output-dir", str(run)]
     main([*argv, "--steps", "2", "--no-plots", "--eval-interval", "0", "--threads", "2"])
-    torch.set_num_threads(1)
+    assert torch.get_num_threads() == 1  # the caller's count is back after a run
     counts = record_evaluation_threads(monkeypatch, evaluation)
     base = ["evaluate", "--checkpoint", str(run / "checkpoint.pt"), "--episodes", "2", "--no-plots"]
     main(base)  # the run's --threads 2

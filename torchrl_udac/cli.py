@@ -69,7 +69,8 @@ class TrainConfig:
         batch_size: transitions per gradient step.
         seed: seed of the training run.
         device: torch device.
-        threads: ``torch.set_num_threads`` (``None``: leave torch's default).
+        threads: torch threads for the run, restored afterwards (``None`` or 0: the current
+            count).
         lam: perturbation scale ``lambda``.
         distortion: ``cvar``, ``wang``, ``cpw``, ``pow`` or ``neutral``.
         distortion_params: JSON object of the distortion's parameters (``""``: its default,
@@ -213,7 +214,7 @@ class TrainConfig:
 
         if self.threads is not None and self.threads < 0:
             raise ValueError(
-                f"--threads must be positive (or 0: torch's default), got {self.threads}."
+                f"--threads must be positive (or 0: keep the current count), got {self.threads}."
             )
         method = self.method_key
         baseline = is_baseline(method)
@@ -326,6 +327,7 @@ def _add_config_flags(parser: argparse.ArgumentParser) -> None:
                 "(udac, udac-neutral, udac-noguidance, iql, cql or td3bc; case-insensitive, "
                 "table names such as UDAC or TD3+BC are accepted)"
             ),
+            "threads": "(torch threads for the run; 0 or none: the current count)",
             "steps": (
                 "(fewer than the prior work's 10 000: this keeps the job, dataset build "
                 "included, within about 15 minutes on a shared 2-core CPU)"
@@ -606,14 +608,19 @@ def _make_logger(kind: str, output_dir: Path):
 
 
 def _train(config: TrainConfig) -> dict[str, Any]:
+    """``udac train``: the run on ``config.threads`` torch threads; the caller's count is back
+    afterwards (a notebook or a grid run in one process keeps its own)."""
+    config.validate()  # before any dataset is built or file written
+    with torch_threads(config.threads):
+        return _train_validated(config)
+
+
+def _train_validated(config: TrainConfig) -> dict[str, Any]:
     from torchrl_udac.baselines import is_baseline, make_baseline
     from torchrl_udac.data import STEPS_KEY, build_dataset, dataset_digest, load_minari_buffer
     from torchrl_udac.data.relabel_buffer import relabel_buffer
     from torchrl_udac.trainers import OfflineTrainer, make_udac, seed_everything
 
-    config.validate()  # before any dataset is built or file written
-    if config.threads:
-        torch.set_num_threads(config.threads)
     method = config.method_key
     baseline = is_baseline(method)
     output_dir = Path(config.output_dir)
