@@ -123,16 +123,20 @@ def main(argv: Sequence[str] | None = None) -> int:
             parser.error(f"{path} normalises its observations; positions need raw observations.")
         episodes = args.episodes or config.get("eval_episodes", 100)
         seed = args.seed if args.seed is not None else config.get("eval_seed", 0)
-        with torch_threads(config.get("threads")):
-            result = evaluate_policy(
-                evaluation_env(payload),
-                policy,
-                num_episodes=episodes,
-                seed=seed,
-                deterministic=not args.stochastic,
-                record_observations=True,
-                alpha=args.alpha,
-            )
+        with torch_threads(config.get("threads")):  # closing the env inside keeps the count
+            env = evaluation_env(payload)
+            try:
+                result = evaluate_policy(
+                    env,
+                    policy,
+                    num_episodes=episodes,
+                    seed=seed,
+                    deterministic=not args.stochastic,
+                    record_observations=True,
+                    alpha=args.alpha,
+                )
+            finally:
+                env.close()
         lines += format_rows(path, tail_rows(result, args.alpha))
         results = Path(path).parent / "results.json"
         repeats = not args.stochastic and (episodes, seed) == (

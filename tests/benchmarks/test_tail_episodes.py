@@ -92,9 +92,17 @@ def test_repeats_a_trained_run_evaluation(script, datasets_root, tmp_path, capsy
 
 def test_evaluates_on_the_run_thread_count(script, datasets_root, tmp_path, monkeypatch, capsys):  # noqa: F811
     checkpoint = tiny_checkpoint(datasets_root, tmp_path / "run", "--threads", "2")
-    torch.set_num_threads(1)
+    assert torch.get_num_threads() == 1
     counts = record_evaluation_threads(monkeypatch, script)
+    envs, evaluation_env = [], script.evaluation_env
+
+    def recording(payload):
+        envs.append(evaluation_env(payload))
+        return envs[-1]
+
+    monkeypatch.setattr(script, "evaluation_env", recording)
     capsys.readouterr()
     assert script.main([checkpoint]) == 0
     assert counts == [2] and torch.get_num_threads() == 1
+    assert len(envs) == 1 and envs[0].is_closed  # closed by the script, not left to the collector
     assert "The returns equal those of" in capsys.readouterr().out
