@@ -33,9 +33,9 @@ from pathlib import Path
 
 import numpy as np
 
-from torchrl_udac.cli import evaluation_env, load_trained, torch_threads
+from torchrl_udac.cli import evaluate_checkpoint, load_trained
 from torchrl_udac.envs import RISKY_POINTMASS_ID
-from torchrl_udac.evaluation import EvaluationResult, evaluate_policy, num_tail_episodes
+from torchrl_udac.evaluation import EvaluationResult, num_tail_episodes
 
 HEADER = (
     "| checkpoint | rank | return | steps | violations | penalties | start | end | last move |\n"
@@ -121,22 +121,16 @@ def main(argv: Sequence[str] | None = None) -> int:
             parser.error(f"{path} is a run on {extra['env_id']}, not on {RISKY_POINTMASS_ID}.")
         if extra.get("observation_stats") is not None:
             parser.error(f"{path} normalises its observations; positions need raw observations.")
-        episodes = args.episodes or config.get("eval_episodes", 100)
         seed = args.seed if args.seed is not None else config.get("eval_seed", 0)
-        with torch_threads(config.get("threads")):  # closing the env inside keeps the count
-            env = evaluation_env(payload)
-            try:
-                result = evaluate_policy(
-                    env,
-                    policy,
-                    num_episodes=episodes,
-                    seed=seed,
-                    deterministic=not args.stochastic,
-                    record_observations=True,
-                    alpha=args.alpha,
-                )
-            finally:
-                env.close()
+        result = evaluate_checkpoint(  # on the run's --threads, the environment closed after
+            payload,
+            policy,
+            episodes=args.episodes,
+            seed=seed,
+            deterministic=not args.stochastic,
+            alpha=args.alpha,
+        )
+        episodes = result.num_episodes
         lines += format_rows(path, tail_rows(result, args.alpha))
         results = Path(path).parent / "results.json"
         repeats = not args.stochastic and (episodes, seed) == (

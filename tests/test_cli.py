@@ -5,6 +5,7 @@ from __future__ import annotations
 import gc
 import json
 
+import numpy as np
 import pytest
 import torch
 import torchrl
@@ -13,6 +14,8 @@ from torchrl_udac.cli import (
     DEFAULT_STEPS,
     TrainConfig,
     build_parser,
+    evaluate_checkpoint,
+    evaluation_env,
     load_trained,
     main,
     torch_threads,
@@ -245,6 +248,31 @@ def test_evaluate_runs_on_the_run_thread_count(datasets_root, tmp_path, monkeypa
     main([*base, "--threads", "1"])
     assert counts == [2, 1]
     assert torch.get_num_threads() == 1  # the caller's count is back
+
+
+def test_evaluate_checkpoint_repeats_the_final_evaluation(datasets_root, tmp_path, monkeypatch):
+    import torchrl_udac.cli as cli
+    import torchrl_udac.evaluation as evaluation
+
+    run = tmp_path / "run"
+    argv = ["train", *TINY, "--datasets-root", datasets_root, "--output-dir", str(run)]
+    main([*argv, "--no-plots", "--eval-interval", "0", "--threads", "2", "--eval-seed", "7"])
+    policy, _, payload = load_trained(run / "checkpoint.pt")
+    counts, envs = record_evaluation_threads(monkeypatch, evaluation), []
+
+    def recording(payload, **kwargs):
+        envs.append(evaluation_env(payload, **kwargs))
+        return envs[-1]
+
+    monkeypatch.setattr(cli, "evaluation_env", recording)
+    result = evaluate_checkpoint(payload, policy)  # the run's 2 episodes from its seed 7
+    recorded = json.loads((run / "results.json").read_text())["returns"]
+    np.testing.assert_allclose(result.returns, recorded, rtol=1e-6, atol=1e-6)
+    assert result.observations is not None and len(result.observations) == 2
+    assert counts == [2] and torch.get_num_threads() == 1  # the run's count, the caller's back
+    assert len(envs) == 1 and envs[0].is_closed
+    other = evaluate_checkpoint(payload, policy, episodes=3, seed=8, threads=1, alpha=0.5)
+    assert other.num_episodes == 3 and other.alpha == 0.5 and counts == [2, 1]
 
 
 def test_resume_on_rebuilt_data_is_refused(tmp_path):

@@ -32,7 +32,15 @@ import torch
 from torchrl_udac._atomic import atomic_write_text
 from torchrl_udac.flags import add_dataclass_flags, optional
 
-__all__ = ["DEFAULT_STEPS", "TrainConfig", "build_parser", "evaluation_env", "load_trained", "main"]
+__all__ = [
+    "DEFAULT_STEPS",
+    "TrainConfig",
+    "build_parser",
+    "evaluate_checkpoint",
+    "evaluation_env",
+    "load_trained",
+    "main",
+]
 
 #: Default gradient steps of ``udac train``. The prior work trains 10 000 steps of batch 256 on
 #: Risky PointMass. A default UDAC step (twin IQN critics of width 64 with 32 x 32 quantile pairs,
@@ -839,27 +847,61 @@ def evaluation_env(payload: Mapping[str, Any], *, device: str | torch.device = "
     )
 
 
-def _evaluate(args: argparse.Namespace) -> dict[str, Any]:
+def evaluate_checkpoint(
+    payload: Mapping[str, Any],
+    policy,
+    *,
+    episodes: int | None = None,
+    seed: int | None = None,
+    threads: int | None = None,
+    deterministic: bool = True,
+    alpha: float = 0.1,
+    device: str | torch.device = "cpu",
+):
+    """Evaluates ``policy`` as the ``udac train`` run of ``payload`` (what :func:`load_trained`
+    returns) evaluated it, with observations recorded: on :func:`evaluation_env`, over
+    ``episodes`` episodes from ``seed`` (``None``: the run's ``--eval-episodes`` and
+    ``--eval-seed``), on ``threads`` torch threads (``None``: the run's ``--threads``). The
+    environment is closed before it returns and the caller's thread count is kept. With the
+    defaults this repeats the run's final evaluation, the returns of its ``results.json``.
+
+    Returns the :class:`~torchrl_udac.evaluation.EvaluationResult`. ``udac evaluate`` uses it.
+    """
     from torchrl_udac.evaluation import evaluate_policy
 
+    config = payload["config"]
+    episodes = episodes if episodes is not None else config.get("eval_episodes", 100)
+    seed = seed if seed is not None else config.get("eval_seed", 0)
+    threads = threads if threads is not None else config.get("threads")
+    with torch_threads(threads):  # closing the environment inside keeps the caller's count
+        env = evaluation_env(payload, device=device)
+        try:
+            return evaluate_policy(
+                env,
+                policy,
+                num_episodes=episodes,
+                seed=seed,
+                deterministic=deterministic,
+                alpha=alpha,
+                record_observations=True,
+            )
+        finally:
+            env.close()
+
+
+def _evaluate(args: argparse.Namespace) -> dict[str, Any]:
     path = Path(args.checkpoint)
     actor, _, payload = load_trained(path, device=args.device, guidance_scale=args.guidance_scale)
     extra, config = payload["extra"], payload["config"]
-    env = evaluation_env(payload, device=args.device)
-    seed = args.seed if args.seed is not None else config.get("eval_seed", 0)
-    threads = args.threads if args.threads is not None else config.get("threads")
-    try:
-        with torch_threads(threads):
-            result = evaluate_policy(
-                env,
-                actor,
-                num_episodes=args.episodes,
-                seed=seed,
-                record_observations=True,
-                deterministic=not args.stochastic,
-            )
-    finally:
-        _close_keeping_threads(env)
+    result = evaluate_checkpoint(
+        payload,
+        actor,
+        episodes=args.episodes,
+        seed=args.seed,
+        threads=args.threads,
+        deterministic=not args.stochastic,
+        device=args.device,
+    )
     output_dir = Path(args.output_dir) if args.output_dir else path.parent / "evaluation"
     return _finish(
         result,

@@ -6,6 +6,8 @@ import numpy as np
 import pytest
 import torch
 
+import torchrl_udac.cli
+import torchrl_udac.evaluation
 from tests.benchmark_scripts import imported_benchmark, tiny_checkpoint
 from tests.test_cli import (
     datasets_root,  # noqa: F401  (the tiny dataset fixture)
@@ -93,14 +95,14 @@ def test_repeats_a_trained_run_evaluation(script, datasets_root, tmp_path, capsy
 def test_evaluates_on_the_run_thread_count(script, datasets_root, tmp_path, monkeypatch, capsys):  # noqa: F811
     checkpoint = tiny_checkpoint(datasets_root, tmp_path / "run", "--threads", "2")
     assert torch.get_num_threads() == 1
-    counts = record_evaluation_threads(monkeypatch, script)
-    envs, evaluation_env = [], script.evaluation_env
+    counts = record_evaluation_threads(monkeypatch, torchrl_udac.evaluation)
+    envs, evaluation_env = [], torchrl_udac.cli.evaluation_env
 
-    def recording(payload):
-        envs.append(evaluation_env(payload))
+    def recording(payload, **kwargs):
+        envs.append(evaluation_env(payload, **kwargs))
         return envs[-1]
 
-    monkeypatch.setattr(script, "evaluation_env", recording)
+    monkeypatch.setattr(torchrl_udac.cli, "evaluation_env", recording)
     capsys.readouterr()
     assert script.main([checkpoint]) == 0
     assert counts == [2] and torch.get_num_threads() == 1
