@@ -127,6 +127,21 @@ def test_collect_reuses_a_stored_dataset(datasets_root, capsys):
     assert f"torch {build['torch']}, CPU kernels {build['cpu_capability']}" in captured.err
 
 
+def test_every_recipe_has_its_evaluation_environment():
+    from torchrl_udac import cli
+    from torchrl_udac.data import RECIPES
+
+    envs = {recipe: cli._recipe_env(recipe) for recipe in RECIPES}
+    assert {r for r, env in envs.items() if env == RISKY_POINTMASS_ID} == {
+        "riskypointmass",
+        "riskypointmass-dsac",
+        "riskypointmass-dsac32",
+    }
+    assert envs["hopper-medium"] == "Hopper-v5"
+    with pytest.raises(ValueError, match="pass --env-id"):
+        cli._recipe_env("cartpole-medium")
+
+
 def test_train_evaluate_report_end_to_end(datasets_root, tmp_path, capsys):
     run = tmp_path / "run"
     argv = ["train", *TINY, "--datasets-root", datasets_root, "--output-dir", str(run)]

@@ -399,7 +399,7 @@ def _recipe_env(recipe: str) -> str:
     from torchrl_udac.data.recipes import MUJOCO_ENVS
     from torchrl_udac.envs import RISKY_ANT_ID, RISKY_POINTMASS_ID
 
-    if recipe in ("riskypointmass", "riskypointmass-dsac"):
+    if recipe in ("riskypointmass", "riskypointmass-dsac", "riskypointmass-dsac32"):
         return RISKY_POINTMASS_ID
     if recipe == "riskyant":
         return RISKY_ANT_ID

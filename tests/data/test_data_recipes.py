@@ -12,7 +12,7 @@ from torchrl_udac.data.minari import load_minari_buffer
 
 def test_every_recipe_has_a_valid_distinct_minari_id():
     ids = {recipes.recipe_dataset_id(name, seed=0) for name in recipes.RECIPES}
-    assert len(ids) == len(recipes.RECIPES) == 12
+    assert len(ids) == len(recipes.RECIPES) == 13
     for dataset_id in ids:
         namespace, _, version = parse_dataset_id(dataset_id)
         assert namespace.startswith("torchrl_udac/") and version == 0
@@ -59,15 +59,22 @@ def test_pointmass_recipe_builds_once_then_is_cached(root, monkeypatch):
     assert minari.load_dataset(dataset_id).total_steps == 50  # the failed rebuild left it intact
 
 
-def test_distributional_pointmass_recipe_records_its_behaviour_policy(root):
-    dataset_id = recipes.build_dataset("riskypointmass-dsac", seed=0, budget=50, root=root)
-    assert dataset_id == "torchrl_udac/riskypointmass/dsac-replay-budget50-seed0-v0"
+@pytest.mark.parametrize(
+    "recipe, name, levels",
+    [
+        ("riskypointmass-dsac", "dsac-replay", recipes.DSAC_QUANTILES),
+        ("riskypointmass-dsac32", "dsac32-replay", recipes.DSAC_PUBLISHED_QUANTILES),
+    ],
+)
+def test_distributional_pointmass_recipe_records_its_behaviour_policy(root, recipe, name, levels):
+    dataset_id = recipes.build_dataset(recipe, seed=0, budget=50, root=root)
+    assert dataset_id == f"torchrl_udac/riskypointmass/{name}-budget50-seed0-v0"
     rb = load_minari_buffer(dataset_id, root=root)
     assert len(rb) == 50
     meta = rb.metadata["torchrl_udac"]
     assert meta["behavior_policy"].startswith("online distributional SAC")
     assert meta["sac_config"]["critic"] == "quantile"
-    assert meta["sac_config"]["num_quantiles"] == recipes.DSAC_QUANTILES
+    assert meta["sac_config"]["num_quantiles"] == levels
     plain = recipes.build_dataset("riskypointmass", seed=0, budget=50, root=root)
     assert (
         load_minari_buffer(plain, root=root).metadata["torchrl_udac"]["sac_config"]["critic"] == "q"

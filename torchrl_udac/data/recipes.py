@@ -13,6 +13,9 @@ names to them and :func:`build_dataset` is the one entry point.
   risk-neutral SAC over twin implicit quantile critics
   (:class:`~torchrl_udac.objectives.DistributionalSACLoss`, :data:`DSAC_QUANTILES` levels per
   sample), written as ``torchrl_udac/riskypointmass/dsac-replay-seed<seed>-v0``.
+* ``riskypointmass-dsac32``: the same with DSAC's own :data:`DSAC_PUBLISHED_QUANTILES` levels
+  per sample (about four times the compute), written as
+  ``torchrl_udac/riskypointmass/dsac32-replay-seed<seed>-v0``.
 * ``riskyant`` (after CODAC's Risky Ant): the same on ``torchrl_udac/RiskyAnt-v0`` with epochs
   of 200 steps, 1 000 + 5 000 x 200 = 1 000 800 transitions by default (hours of CPU).
 * ``<env>-medium`` / ``<env>-expert`` / ``<env>-mixed`` for env in halfcheetah, hopper,
@@ -53,6 +56,7 @@ from torchrl_udac.data.writer import spaces_from_env, write_minari_dataset
 from torchrl_udac.envs import RISKY_ANT_ID, RISKY_POINTMASS_ID, make_env
 
 __all__ = [
+    "DSAC_PUBLISHED_QUANTILES",
     "DSAC_QUANTILES",
     "MUJOCO_ENVS",
     "RECIPES",
@@ -60,6 +64,7 @@ __all__ = [
     "medium_checkpoint",
     "recipe_dataset_id",
     "risky_ant_recipe",
+    "risky_pointmass_dsac32_recipe",
     "risky_pointmass_dsac_recipe",
     "risky_pointmass_recipe",
     "sac_schedule",
@@ -69,9 +74,12 @@ __all__ = [
 MUJOCO_ENVS = {"halfcheetah": "HalfCheetah-v5", "hopper": "Hopper-v5", "walker2d": "Walker2d-v5"}
 _LEVELS = ("medium", "expert", "mixed")
 #: Quantile levels per sample of the distributional behaviour policy's critic loss. DSAC's IQN
-#: critics use 32; with 256-wide layers per level that is about 1.3 updates/s on one thread here
-#: (a 10 900-step run of about two hours), and 8 keep it near half an hour.
+#: critics use 32; with 256-wide layers per level that is about 1.3 updates/s on one CPU thread
+#: (a 10 900-step run of about two hours; 43 minutes on two), and 8 keep it near ten minutes on
+#: two threads.
 DSAC_QUANTILES = 8
+#: DSAC's own number of quantile levels per sample, used by ``riskypointmass-dsac32``.
+DSAC_PUBLISHED_QUANTILES = 32
 
 
 @dataclass(frozen=True)
@@ -85,6 +93,7 @@ def _specs() -> dict[str, _Spec]:
     specs = {
         "riskypointmass": _Spec("torchrl_udac/riskypointmass", "sac-replay", 10_900),
         "riskypointmass-dsac": _Spec("torchrl_udac/riskypointmass", "dsac-replay", 10_900),
+        "riskypointmass-dsac32": _Spec("torchrl_udac/riskypointmass", "dsac32-replay", 10_900),
         "riskyant": _Spec("torchrl_udac/riskyant", "sac-replay", 1_000_800),
     }
     for env in MUJOCO_ENVS:
@@ -172,6 +181,7 @@ def _replay_recipe(
     root: str | os.PathLike | None = None,
     force: bool = False,
     critic: str = "q",
+    num_quantiles: int = DSAC_QUANTILES,
 ) -> str:
     spec = _spec(recipe)
     budget = spec.default_budget if budget is None else int(budget)
@@ -185,7 +195,7 @@ def _replay_recipe(
         steps_per_epoch=epoch,
         alpha=0.2,
         critic=critic,
-        **({"num_quantiles": DSAC_QUANTILES} if critic == "quantile" else {}),
+        **({"num_quantiles": num_quantiles} if critic == "quantile" else {}),
         seed=seed,
         log_every=max(epoch, budget // 20),
     )
@@ -272,6 +282,29 @@ def risky_pointmass_dsac_recipe(
         root=root,
         force=force,
         critic="quantile",
+    )
+
+
+def risky_pointmass_dsac32_recipe(
+    *,
+    seed: int = 0,
+    budget: int | None = None,
+    root: str | os.PathLike | None = None,
+    force: bool = False,
+) -> str:
+    """:func:`risky_pointmass_dsac_recipe` with DSAC's own :data:`DSAC_PUBLISHED_QUANTILES`
+    levels per sample (about four times the compute of the 8-level recipe).
+    """
+    return _replay_recipe(
+        "riskypointmass-dsac32",
+        RISKY_POINTMASS_ID,
+        100,
+        seed=seed,
+        budget=budget,
+        root=root,
+        force=force,
+        critic="quantile",
+        num_quantiles=DSAC_PUBLISHED_QUANTILES,
     )
 
 
@@ -442,6 +475,7 @@ def _registry() -> dict[str, Callable[..., str]]:
     recipes: dict[str, Callable[..., str]] = {
         "riskypointmass": risky_pointmass_recipe,
         "riskypointmass-dsac": risky_pointmass_dsac_recipe,
+        "riskypointmass-dsac32": risky_pointmass_dsac32_recipe,
         "riskyant": risky_ant_recipe,
     }
     for env in MUJOCO_ENVS:
