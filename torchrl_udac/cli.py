@@ -396,17 +396,12 @@ def build_parser() -> argparse.ArgumentParser:
 
 # ---------------------------------------------------------------------------------- helpers
 def _recipe_env(recipe: str) -> str:
-    from torchrl_udac.data.recipes import MUJOCO_ENVS
-    from torchrl_udac.envs import RISKY_ANT_ID, RISKY_POINTMASS_ID
+    from torchrl_udac.data import recipe_env_id
 
-    if recipe in ("riskypointmass", "riskypointmass-dsac", "riskypointmass-dsac32"):
-        return RISKY_POINTMASS_ID
-    if recipe == "riskyant":
-        return RISKY_ANT_ID
-    env = recipe.rsplit("-", 1)[0]
-    if env in MUJOCO_ENVS:
-        return MUJOCO_ENVS[env]
-    raise ValueError(f"No environment is known for recipe {recipe!r}; pass --env-id.")
+    try:
+        return recipe_env_id(recipe)
+    except KeyError:
+        raise ValueError(f"No environment is known for recipe {recipe!r}; pass --env-id.") from None
 
 
 def _label_fn(config: TrainConfig):

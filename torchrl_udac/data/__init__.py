@@ -52,6 +52,7 @@ from torchrl_udac.data.recipes import (
     build_dataset,
     medium_checkpoint,
     recipe_dataset_id,
+    recipe_env_id,
     sac_schedule,
 )
 from torchrl_udac.data.sac import (
@@ -123,6 +124,7 @@ __all__ = [
     "observation_stats",
     "prepare_transitions_",
     "recipe_dataset_id",
+    "recipe_env_id",
     "sac_schedule",
     "save_observation_stats",
     "save_sac_checkpoint",

@@ -63,10 +63,7 @@ __all__ = [
     "build_dataset",
     "medium_checkpoint",
     "recipe_dataset_id",
-    "risky_ant_recipe",
-    "risky_pointmass_dsac32_recipe",
-    "risky_pointmass_dsac_recipe",
-    "risky_pointmass_recipe",
+    "recipe_env_id",
     "sac_schedule",
 ]
 
@@ -84,21 +81,45 @@ DSAC_PUBLISHED_QUANTILES = 32
 
 @dataclass(frozen=True)
 class _Spec:
+    """Where a recipe writes its dataset, its default budget and the environment it runs on;
+    ``epoch`` > 0 marks a SAC replay recipe (epoch length, critic kind and its quantile levels).
+    """
+
     namespace: str
     name: str
     default_budget: int
+    env_id: str
+    epoch: int = 0
+    critic: str = "q"
+    num_quantiles: int = DSAC_QUANTILES
+
+    @property
+    def behaviour(self) -> str:
+        """The behaviour policy of a replay recipe: ``"SAC"`` or ``"distributional SAC"``."""
+        return "distributional SAC" if self.critic == "quantile" else "SAC"
 
 
 def _specs() -> dict[str, _Spec]:
+    pointmass = partial(
+        _Spec,
+        "torchrl_udac/riskypointmass",
+        default_budget=10_900,
+        env_id=RISKY_POINTMASS_ID,
+        epoch=100,
+    )
     specs = {
-        "riskypointmass": _Spec("torchrl_udac/riskypointmass", "sac-replay", 10_900),
-        "riskypointmass-dsac": _Spec("torchrl_udac/riskypointmass", "dsac-replay", 10_900),
-        "riskypointmass-dsac32": _Spec("torchrl_udac/riskypointmass", "dsac32-replay", 10_900),
-        "riskyant": _Spec("torchrl_udac/riskyant", "sac-replay", 1_000_800),
+        "riskypointmass": pointmass("sac-replay"),
+        "riskypointmass-dsac": pointmass("dsac-replay", critic="quantile"),
+        "riskypointmass-dsac32": pointmass(
+            "dsac32-replay", critic="quantile", num_quantiles=DSAC_PUBLISHED_QUANTILES
+        ),
+        "riskyant": _Spec(
+            "torchrl_udac/riskyant", "sac-replay", 1_000_800, RISKY_ANT_ID, epoch=200
+        ),
     }
-    for env in MUJOCO_ENVS:
+    for env, env_id in MUJOCO_ENVS.items():
         for level in _LEVELS:
-            specs[f"{env}-{level}"] = _Spec(f"torchrl_udac/{env}", level, 1_000_000)
+            specs[f"{env}-{level}"] = _Spec(f"torchrl_udac/{env}", level, 1_000_000, env_id)
     return specs
 
 
@@ -129,6 +150,19 @@ def _spec(recipe: str) -> _Spec:
     if recipe not in _SPECS:
         raise KeyError(f"Unknown recipe {recipe!r}; known recipes: {', '.join(sorted(_SPECS))}.")
     return _SPECS[recipe]
+
+
+def recipe_env_id(recipe: str) -> str:
+    """The Gymnasium id of the environment a recipe's data comes from, where its policies are
+    evaluated.
+
+    Examples:
+        >>> recipe_env_id("riskypointmass-dsac")
+        'torchrl_udac/RiskyPointMass-v0'
+        >>> recipe_env_id("hopper-medium")
+        'Hopper-v5'
+    """
+    return _spec(recipe).env_id
 
 
 def sac_schedule(budget: int, random_steps: int, epoch: int) -> tuple[int, int]:
@@ -173,29 +207,26 @@ def _already_built(dataset_id: str, root: Any, force: bool) -> bool:
 
 def _replay_recipe(
     recipe: str,
-    env_id: str,
-    epoch: int,
     *,
     seed: int = 0,
     budget: int | None = None,
     root: str | os.PathLike | None = None,
     force: bool = False,
-    critic: str = "q",
-    num_quantiles: int = DSAC_QUANTILES,
 ) -> str:
     spec = _spec(recipe)
     budget = spec.default_budget if budget is None else int(budget)
     dataset_id = recipe_dataset_id(recipe, seed=seed, budget=budget)
     if _already_built(dataset_id, root, force):
         return dataset_id
-    random_steps, epoch = sac_schedule(budget, 1_000, epoch)
+    random_steps, epoch = sac_schedule(budget, 1_000, spec.epoch)
+    critic, env_id = spec.critic, spec.env_id
     config = SACConfig(
         total_steps=budget,
         random_steps=random_steps,
         steps_per_epoch=epoch,
         alpha=0.2,
         critic=critic,
-        **({"num_quantiles": num_quantiles} if critic == "quantile" else {}),
+        **({"num_quantiles": spec.num_quantiles} if critic == "quantile" else {}),
         seed=seed,
         log_every=max(epoch, budget // 20),
     )
@@ -203,7 +234,7 @@ def _replay_recipe(
     run = train_sac(env, config)
     episodes = split_episodes(run.replay, incomplete="truncate")
     obs_space, act_space = spaces_from_env(env)
-    kind = "distributional SAC" if critic == "quantile" else "SAC"
+    kind = spec.behaviour
     loss_name = "DistributionalSACLoss" if critic == "quantile" else "torchrl SACLoss"
     metadata = {
         "recipe": recipe,
@@ -236,93 +267,6 @@ def _cut(replay: TensorDict) -> bool:
 
 def _jsonable(d: dict[str, Any]) -> dict[str, Any]:
     return json.loads(json.dumps(d, default=lambda o: list(o) if isinstance(o, tuple) else str(o)))
-
-
-def risky_pointmass_recipe(
-    *,
-    seed: int = 0,
-    budget: int | None = None,
-    root: str | os.PathLike | None = None,
-    force: bool = False,
-) -> str:
-    """Risky PointMass dataset: the full replay buffer of a 10 900-step SAC run.
-
-    Args:
-        seed: seed of the run.
-        budget: number of transitions (default 10 900 = 1 000 random + 99 x 100).
-        root: datasets root.
-        force: rebuild even if the dataset exists.
-
-    Returns:
-        The dataset id.
-    """
-    return _replay_recipe(
-        "riskypointmass", RISKY_POINTMASS_ID, 100, seed=seed, budget=budget, root=root, force=force
-    )
-
-
-def risky_pointmass_dsac_recipe(
-    *,
-    seed: int = 0,
-    budget: int | None = None,
-    root: str | os.PathLike | None = None,
-    force: bool = False,
-) -> str:
-    """Risky PointMass dataset of the prior work's behaviour policy: the full replay buffer of a
-    10 900-step risk-neutral distributional SAC run (:data:`DSAC_QUANTILES` levels per sample).
-
-    Same schedule, entropy weight and arguments as :func:`risky_pointmass_recipe`.
-    """
-    return _replay_recipe(
-        "riskypointmass-dsac",
-        RISKY_POINTMASS_ID,
-        100,
-        seed=seed,
-        budget=budget,
-        root=root,
-        force=force,
-        critic="quantile",
-    )
-
-
-def risky_pointmass_dsac32_recipe(
-    *,
-    seed: int = 0,
-    budget: int | None = None,
-    root: str | os.PathLike | None = None,
-    force: bool = False,
-) -> str:
-    """:func:`risky_pointmass_dsac_recipe` with DSAC's own :data:`DSAC_PUBLISHED_QUANTILES`
-    levels per sample (about four times the compute of the 8-level recipe).
-    """
-    return _replay_recipe(
-        "riskypointmass-dsac32",
-        RISKY_POINTMASS_ID,
-        100,
-        seed=seed,
-        budget=budget,
-        root=root,
-        force=force,
-        critic="quantile",
-        num_quantiles=DSAC_PUBLISHED_QUANTILES,
-    )
-
-
-def risky_ant_recipe(
-    *,
-    seed: int = 0,
-    budget: int | None = None,
-    root: str | os.PathLike | None = None,
-    force: bool = False,
-) -> str:
-    """Risky Ant dataset: the replay buffer of SAC, 1 000 random + 5 000 x 200 steps.
-
-    ``budget`` is the number of transitions (default 1 000 800, hours of CPU); e.g.
-    ``budget=21_000`` is 1 000 random steps and 100 epochs.
-    """
-    return _replay_recipe(
-        "riskyant", RISKY_ANT_ID, 200, seed=seed, budget=budget, root=root, force=force
-    )
 
 
 # --------------------------------------------------------------------------- MuJoCo levels
@@ -425,7 +369,7 @@ def _mujoco_recipe(
     dataset_id = recipe_dataset_id(recipe, seed=seed, budget=budget)
     if _already_built(dataset_id, root, force):
         return dataset_id
-    env_id = MUJOCO_ENVS[env]
+    env_id = spec.env_id
     run = _mujoco_run(env, seed, budget, root)
     folder = Path(run["folder"])
     final = run["checkpoints"][-1]
@@ -472,20 +416,21 @@ def _mujoco_recipe(
 
 
 def _registry() -> dict[str, Callable[..., str]]:
-    recipes: dict[str, Callable[..., str]] = {
-        "riskypointmass": risky_pointmass_recipe,
-        "riskypointmass-dsac": risky_pointmass_dsac_recipe,
-        "riskypointmass-dsac32": risky_pointmass_dsac32_recipe,
-        "riskyant": risky_ant_recipe,
-    }
-    for env in MUJOCO_ENVS:
-        for level in _LEVELS:
-            name = f"{env}-{level}"
-            fn = partial(_mujoco_recipe, name)
+    recipes: dict[str, Callable[..., str]] = {}
+    for name, spec in _SPECS.items():
+        if spec.epoch:
+            fn = partial(_replay_recipe, name)
             fn.__doc__ = (
-                f"{level.capitalize()} dataset on {MUJOCO_ENVS[env]} (see the module docstring)."
+                f"Replay buffer of online {spec.behaviour} on {spec.env_id}, {spec.default_budget} "
+                "transitions by default (see the module docstring)."
             )
-            recipes[name] = fn
+        else:
+            fn = partial(_mujoco_recipe, name)
+            level = name.rsplit("-", 1)[1]
+            fn.__doc__ = (
+                f"{level.capitalize()} dataset on {spec.env_id} (see the module docstring)."
+            )
+        recipes[name] = fn
     return recipes
 
 
