@@ -420,9 +420,10 @@ def _registry() -> dict[str, Callable[..., str]]:
     for name, spec in _SPECS.items():
         if spec.epoch:
             fn = partial(_replay_recipe, name)
+            levels = f" ({spec.num_quantiles} quantile levels)" if spec.critic == "quantile" else ""
             fn.__doc__ = (
-                f"Replay buffer of online {spec.behaviour} on {spec.env_id}, {spec.default_budget} "
-                "transitions by default (see the module docstring)."
+                f"Replay buffer of online {spec.behaviour}{levels} on {spec.env_id}, "
+                f"{spec.default_budget} transitions by default (see the module docstring)."
             )
         else:
             fn = partial(_mujoco_recipe, name)
