@@ -11,15 +11,17 @@ per dataset, so that draws can be set side by side:
   any, and the ``penalties`` (the -50 draws);
 * ``actions``: the mean and standard deviation of the actions after the random phase (the
   recipe's ``random_steps``, read from the metadata, or ``--random-steps``), per coordinate;
-* one column per corner, ``(0, 0)``, ``(0, 1)``, ``(1, 0)`` and ``(1, 1)``: how many
-  transitions start within ``--corner`` of it in both coordinates, and their mean action. The
-  goal is at (0.1, 0.1), 0.14 from (0, 0); a policy that pushes into the walls is held in a
-  corner until the time-out.
+* one column per corner, ``(0, 0)``, ``(0, 1)``, ``(1, 0)`` and ``(1, 1)``, and per
+  ``--point X,Y``: how many transitions start within ``--corner`` of it in both coordinates,
+  and their mean action. The goal is at (0.1, 0.1), 0.14 from (0, 0); a policy that pushes
+  into the walls is held in a corner until the time-out, and ``--point`` asks the same of any
+  other place where a policy is held (a spot just outside the goal, say).
 
 Usage::
 
     python benchmarks/pointmass_dataset.py --seeds 0,1,2 [--datasets-root ROOT]
     python benchmarks/pointmass_dataset.py torchrl_udac/riskypointmass/sac-replay-seed0-v0
+    python benchmarks/pointmass_dataset.py --seeds 2 --point 0.11,0.16 --corner 0.04
 """
 
 from __future__ import annotations
@@ -34,17 +36,28 @@ from tensordict import TensorDictBase
 from torchrl_udac.data import dataset_digest, dataset_path, minari_to_tensordict, recipe_dataset_id
 
 CORNERS = ((0.0, 0.0), (0.0, 1.0), (1.0, 0.0), (1.0, 1.0))
-HEADER = (
-    "| dataset | digest | episodes | at the goal | time-outs | return | disc steps | "
-    "disc episodes | penalties | actions (mean; std) | "
-    + " | ".join(f"near ({x:g}, {y:g})" for x, y in CORNERS)
-    + " |\n|"
-    + "---|" * (10 + len(CORNERS))
-)
+
+
+def header(points: Sequence[tuple[float, float]] = CORNERS) -> str:
+    """The markdown header of :func:`format_row`'s rows, one ``near`` column per point."""
+    return (
+        "| dataset | digest | episodes | at the goal | time-outs | return | disc steps | "
+        "disc episodes | penalties | actions (mean; std) | "
+        + " | ".join(f"near ({x:g}, {y:g})" for x, y in points)
+        + " |\n|"
+        + "---|" * (10 + len(points))
+    )
+
+
+HEADER = header()
 
 
 def dataset_stats(
-    td: TensorDictBase, *, random_steps: int = 0, corner: float = 0.05
+    td: TensorDictBase,
+    *,
+    random_steps: int = 0,
+    corner: float = 0.05,
+    points: Sequence[tuple[float, float]] = CORNERS,
 ) -> dict[str, object]:
     """The figures of the module docstring for a dataset of transitions in time order.
 
@@ -54,13 +67,14 @@ def dataset_stats(
             "next", "reward", "terminated", "truncated" and, if the data have them, "risky" and
             "penalty".
         random_steps: transitions of the random phase at the start, left out of ``actions``.
-        corner: half-width of the square round each corner.
+        corner: half-width of the square round each point.
+        points: the squares' centres, the four corners by default.
 
     Returns:
         A dict with ``transitions``, ``episodes``, ``terminated``, ``truncated``, ``return``
         (mean per episode), ``disc_steps``, ``disc_episodes``, ``penalties`` (``None`` without
         the flags), ``action_mean`` and ``action_std`` (lists, population std) and
-        ``corners``: ``{(x, y): (count, mean action or None)}``.
+        ``squares``: ``{(x, y): (count, mean action or None)}`` in the order of ``points``.
     """
     n = td.shape[0]
     if not 0 <= random_steps < n:
@@ -81,11 +95,11 @@ def dataset_stats(
         return nxt.get(key).reshape(-1).numpy().astype(bool)
 
     risky, penalty = flags("risky"), flags("penalty")
-    corners = {}
-    for point in CORNERS:
+    squares = {}
+    for point in points:
         near = np.all(np.abs(xy - np.asarray(point)) < corner, axis=1)
         count = int(near.sum())
-        corners[point] = (count, action[near].mean(0).tolist() if count else None)
+        squares[tuple(point)] = (count, action[near].mean(0).tolist() if count else None)
     after = action[random_steps:]
     return {
         "transitions": n,
@@ -98,7 +112,7 @@ def dataset_stats(
         "penalties": None if penalty is None else int(penalty.sum()),
         "action_mean": after.mean(0).tolist(),
         "action_std": after.std(0).tolist(),
-        "corners": corners,
+        "squares": squares,
     }
 
 
@@ -111,10 +125,10 @@ def _maybe(value: object) -> str:
 
 
 def format_row(name: str, digest: str, stats: dict[str, object]) -> str:
-    """One markdown row of :data:`HEADER` for the :func:`dataset_stats` of ``name``."""
-    corners = [
+    """One markdown row of :func:`header` for the :func:`dataset_stats` of ``name``."""
+    squares = [
         f"{count}" + ("" if mean is None else f" {_vector(mean)}")
-        for count, mean in stats["corners"].values()
+        for count, mean in stats["squares"].values()
     ]
     cells = [
         name,
@@ -127,9 +141,19 @@ def format_row(name: str, digest: str, stats: dict[str, object]) -> str:
         _maybe(stats["disc_episodes"]),
         _maybe(stats["penalties"]),
         f"{_vector(stats['action_mean'])}; {_vector(stats['action_std'])}",
-        *corners,
+        *squares,
     ]
     return "| " + " | ".join(cells) + " |"
+
+
+def _point(parser: argparse.ArgumentParser, text: str) -> tuple[float, float]:
+    try:
+        x, y = (float(v) for v in text.split(","))
+    except ValueError:
+        parser.error(f"--point takes X,Y, two numbers, got {text!r}.")
+    if not (0 <= x <= 1 and 0 <= y <= 1):
+        parser.error(f"--point must lie in the unit square [0, 1] x [0, 1], got {text!r}.")
+    return x, y
 
 
 def _random_steps(dataset_id: str, root: str | None) -> int:
@@ -148,7 +172,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument(
         "--random-steps", type=int, default=None, help="default: the recipe's, from the metadata"
     )
-    parser.add_argument("--corner", type=float, default=0.05)
+    parser.add_argument(
+        "--point",
+        action="append",
+        default=[],
+        metavar="X,Y",
+        help="a column for the square round this position too (repeatable), e.g. 0.11,0.16",
+    )
+    parser.add_argument(
+        "--corner", type=float, default=0.05, help="half-width of each corner's or point's square"
+    )
     args = parser.parse_args(argv)
     try:
         seeds = [int(s) for s in args.seeds.split(",") if s.strip()]
@@ -159,7 +192,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.error("name at least one dataset id, or --seeds.")
     if not 0 < args.corner < 0.5:
         parser.error(f"--corner must lie in (0, 0.5), got {args.corner}.")
-    lines = [HEADER]
+    points = [*CORNERS, *(_point(parser, text) for text in args.point)]
+    lines = [header(points)]
     for dataset_id in ids:
         try:
             td = minari_to_tensordict(dataset_id, root=args.datasets_root)
@@ -168,7 +202,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         random_steps = args.random_steps
         if random_steps is None:
             random_steps = _random_steps(dataset_id, args.datasets_root)
-        stats = dataset_stats(td, random_steps=random_steps, corner=args.corner)
+        stats = dataset_stats(td, random_steps=random_steps, corner=args.corner, points=points)
         digest = dataset_digest(dataset_id, args.datasets_root)
         lines.append(format_row(dataset_id, digest, stats))
     print("\n".join(lines))

@@ -54,13 +54,18 @@ def test_figures_of_a_known_dataset(script):
     after = np.array([(-0.05, 0.1), (0.0, 0.02), (0.06, -0.04)])
     assert stats["action_mean"] == pytest.approx(after.mean(0).tolist())
     assert stats["action_std"] == pytest.approx(after.std(0).tolist())
-    corners = stats["corners"]
+    corners = stats["squares"]
     assert corners[(0.0, 0.0)][0] == 1 and corners[(0.0, 0.0)][1] == pytest.approx([-0.1, -0.1])
     assert corners[(0.0, 1.0)][0] == 1 and corners[(0.0, 1.0)][1] == pytest.approx([-0.05, 0.1])
     assert corners[(1.0, 0.0)] == (0, None)
     assert corners[(1.0, 1.0)][0] == 1
     # a narrower square drops (0.04, 0.97)
-    assert script.dataset_stats(_transitions(), corner=0.03)["corners"][(0.0, 1.0)] == (0, None)
+    assert script.dataset_stats(_transitions(), corner=0.03)["squares"][(0.0, 1.0)] == (0, None)
+    # squares round other points: (0.5, 0.5) and (0.5, 0.3) within 0.25 of (0.5, 0.4)
+    squares = script.dataset_stats(_transitions(), points=[(0.5, 0.4)], corner=0.25)["squares"]
+    assert list(squares) == [(0.5, 0.4)]
+    assert squares[(0.5, 0.4)][0] == 2
+    assert squares[(0.5, 0.4)][1] == pytest.approx([(0.1 + 0.06) / 2, (0.0 - 0.04) / 2])
 
     row = script.format_row("data", "ab" * 32, stats)
     cells = [c.strip() for c in row.strip("|").split("|")]
@@ -70,6 +75,7 @@ def test_figures_of_a_known_dataset(script):
     ]  # fmt: skip
     assert cells[10:] == ["1 (-0.100, -0.100)", "1 (-0.050, 0.100)", "0", "1 (0.000, 0.020)"]
     assert len(cells) == script.HEADER.splitlines()[0].count("|") - 1
+    assert script.HEADER == script.header(script.CORNERS)
 
 
 def test_without_flags_and_bad_random_steps(script):
@@ -100,12 +106,31 @@ def test_row_of_a_stored_dataset(script, datasets_root, capsys):  # noqa: F811
     assert int(cells[6]) == sum(int(r.sum()) for r in risky)
 
 
+def test_point_columns_of_a_stored_dataset(script, datasets_root, capsys):  # noqa: F811
+    dataset_id = recipe_dataset_id("riskypointmass", budget=BUDGET)
+    argv = [dataset_id, "--datasets-root", datasets_root, "--corner", "0.2"]
+    assert script.main([*argv, "--point", "0.5,0.5", "--point", "0.1,0.1"]) == 0
+    out = capsys.readouterr().out.splitlines()
+    assert out[0].endswith("| near (0.5, 0.5) | near (0.1, 0.1) |")
+    (row,) = [r for r in out if r.startswith(f"| {dataset_id}")]
+    cells = [c.strip() for c in row.strip("|").split("|")]
+    assert len(cells) == out[0].count("|") - 1 == 16
+    # independently: the Minari reader's observations in the square round (0.5, 0.5)
+    stored = MinariDataset(dataset_path(dataset_id, datasets_root) / "data")
+    xy = np.concatenate([np.asarray(e.observations)[:-1, :2] for e in stored.iterate_episodes()])
+    count = int(np.all(np.abs(xy - 0.5) < 0.2, axis=1).sum())
+    assert count > 0 and int(cells[14].split()[0]) == count
+
+
 def test_refuses_no_dataset_and_a_missing_one(script, tmp_path, capsys):
     for argv, message in [
         ([], "at least one dataset id"),
         (["--seeds", "0", "--datasets-root", str(tmp_path)], "udac collect"),
         (["--seeds", "zero"], "comma-separated integers"),
         (["--seeds", "0", "--corner", "0.5"], "--corner must lie in (0, 0.5)"),
+        (["--seeds", "0", "--point", "0.1"], "--point takes X,Y, two numbers"),
+        (["--seeds", "0", "--point", "0.1,y"], "--point takes X,Y, two numbers"),
+        (["--seeds", "0", "--point", "0.1,1.5"], "--point must lie in the unit square"),
     ]:
         with pytest.raises(SystemExit):
             script.main(argv)
