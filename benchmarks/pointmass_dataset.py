@@ -192,7 +192,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.error("name at least one dataset id, or --seeds.")
     if not 0 < args.corner < 0.5:
         parser.error(f"--corner must lie in (0, 0.5), got {args.corner}.")
-    points = [*CORNERS, *(_point(parser, text) for text in args.point)]
+    # one column per position: a point given twice, or a corner given again, is not repeated
+    points = list(dict.fromkeys([*CORNERS, *(_point(parser, text) for text in args.point)]))
     lines = [header(points)]
     for dataset_id in ids:
         try:

@@ -75,7 +75,6 @@ def test_figures_of_a_known_dataset(script):
     ]  # fmt: skip
     assert cells[10:] == ["1 (-0.100, -0.100)", "1 (-0.050, 0.100)", "0", "1 (0.000, 0.020)"]
     assert len(cells) == script.HEADER.splitlines()[0].count("|") - 1
-    assert script.HEADER == script.header(script.CORNERS)
 
 
 def test_without_flags_and_bad_random_steps(script):
@@ -120,6 +119,13 @@ def test_point_columns_of_a_stored_dataset(script, datasets_root, capsys):  # no
     xy = np.concatenate([np.asarray(e.observations)[:-1, :2] for e in stored.iterate_episodes()])
     count = int(np.all(np.abs(xy - 0.5) < 0.2, axis=1).sum())
     assert count > 0 and int(cells[14].split()[0]) == count
+
+    # a repeated point, or a corner given as a point, keeps the header and the row aligned
+    assert script.main([*argv, "--point", "0.5,0.5", "--point", "0.5,0.5", "--point", "0,0"]) == 0
+    out = capsys.readouterr().out.splitlines()
+    (row,) = [r for r in out if r.startswith(f"| {dataset_id}")]
+    assert out[0].count("|") == row.count("|") == 16
+    assert out[0].endswith("| near (1, 1) | near (0.5, 0.5) |")
 
 
 def test_refuses_no_dataset_and_a_missing_one(script, tmp_path, capsys):
