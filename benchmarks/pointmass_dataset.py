@@ -38,8 +38,14 @@ from torchrl_udac.data import dataset_digest, dataset_path, minari_to_tensordict
 CORNERS = ((0.0, 0.0), (0.0, 1.0), (1.0, 0.0), (1.0, 1.0))
 
 
+def _distinct(points: Sequence[tuple[float, float]]) -> list[tuple[float, float]]:
+    """The points in order, each position once (a point given twice is one square)."""
+    return list(dict.fromkeys(tuple(p) for p in points))
+
+
 def header(points: Sequence[tuple[float, float]] = CORNERS) -> str:
-    """The markdown header of :func:`format_row`'s rows, one ``near`` column per point."""
+    """The markdown header of :func:`format_row`'s rows, one ``near`` column per position."""
+    points = _distinct(points)
     return (
         "| dataset | digest | episodes | at the goal | time-outs | return | disc steps | "
         "disc episodes | penalties | actions (mean; std) | "
@@ -47,9 +53,6 @@ def header(points: Sequence[tuple[float, float]] = CORNERS) -> str:
         + " |\n|"
         + "---|" * (10 + len(points))
     )
-
-
-HEADER = header()
 
 
 def dataset_stats(
@@ -74,7 +77,8 @@ def dataset_stats(
         A dict with ``transitions``, ``episodes``, ``terminated``, ``truncated``, ``return``
         (mean per episode), ``disc_steps``, ``disc_episodes``, ``penalties`` (``None`` without
         the flags), ``action_mean`` and ``action_std`` (lists, population std) and
-        ``squares``: ``{(x, y): (count, mean action or None)}`` in the order of ``points``.
+        ``squares``: ``{(x, y): (count, mean action or None)}`` in the order of ``points``, each
+        position once.
     """
     n = td.shape[0]
     if not 0 <= random_steps < n:
@@ -96,10 +100,10 @@ def dataset_stats(
 
     risky, penalty = flags("risky"), flags("penalty")
     squares = {}
-    for point in points:
+    for point in _distinct(points):
         near = np.all(np.abs(xy - np.asarray(point)) < corner, axis=1)
         count = int(near.sum())
-        squares[tuple(point)] = (count, action[near].mean(0).tolist() if count else None)
+        squares[point] = (count, action[near].mean(0).tolist() if count else None)
     after = action[random_steps:]
     return {
         "transitions": n,
@@ -192,8 +196,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.error("name at least one dataset id, or --seeds.")
     if not 0 < args.corner < 0.5:
         parser.error(f"--corner must lie in (0, 0.5), got {args.corner}.")
-    # one column per position: a point given twice, or a corner given again, is not repeated
-    points = list(dict.fromkeys([*CORNERS, *(_point(parser, text) for text in args.point)]))
+    points = [*CORNERS, *(_point(parser, text) for text in args.point)]
     lines = [header(points)]
     for dataset_id in ids:
         try:

@@ -74,7 +74,7 @@ def test_figures_of_a_known_dataset(script):
         "(0.003, 0.027); (0.045, 0.057)",
     ]  # fmt: skip
     assert cells[10:] == ["1 (-0.100, -0.100)", "1 (-0.050, 0.100)", "0", "1 (0.000, 0.020)"]
-    assert len(cells) == script.HEADER.splitlines()[0].count("|") - 1
+    assert len(cells) == script.header().splitlines()[0].count("|") - 1
 
 
 def test_without_flags_and_bad_random_steps(script):
