@@ -32,6 +32,31 @@ def evaluate_quantiles(
     return quantiles
 
 
+class CarriesItsNetworks:
+    """Makes ``loss.to(device)`` (and ``.double()``, any ``_apply``) move the networks a loss
+    calls directly, not only the parameters it registered.
+
+    ``convert_to_functional`` keeps each network outside the loss's sub-modules and registers a
+    copy of its parameters and buffers (``<name>_params``). A cast of the loss moves that copy;
+    the parameters, shared with the network, move in place, and the network's own buffers (its
+    action bounds, noise schedule, step embedding) would stay behind. UDAC's losses call their
+    networks directly (their sampling must not depend on which parameters are swapped in), and
+    the actor is also the policy that is evaluated, so the networks named in
+    ``_carried_networks`` are moved with the loss. A mixin placed before
+    :class:`~torchrl.objectives.LossModule`.
+    """
+
+    _carried_networks: tuple[str, ...] = ()
+
+    def _apply(self, fn, *args, **kwargs):
+        out = super()._apply(fn, *args, **kwargs)
+        for name in self._carried_networks:
+            network = self.__dict__.get(name)
+            if network is not None:
+                network._apply(fn, *args, **kwargs)
+        return out
+
+
 def check_reduction(reduction: str) -> str:
     """Validates a loss's ``reduction`` at construction."""
     if reduction not in REDUCTIONS:

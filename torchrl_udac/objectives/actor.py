@@ -13,7 +13,12 @@ from torchrl.objectives.utils import _cache_values
 
 from torchrl_udac.distortions import DistortionLike, as_distortion, fixed_quantile_weights
 from torchrl_udac.modules.actor import PerturbationActor
-from torchrl_udac.objectives._common import check_reduction, evaluate_quantiles, get_key
+from torchrl_udac.objectives._common import (
+    CarriesItsNetworks,
+    check_reduction,
+    evaluate_quantiles,
+    get_key,
+)
 
 __all__ = ["DistortedActorLoss"]
 
@@ -21,7 +26,7 @@ _ESTIMATORS = ("sample", "weights")
 _CRITIC_REDUCTIONS = ("min", "first")
 
 
-class DistortedActorLoss(LossModule):
+class DistortedActorLoss(CarriesItsNetworks, LossModule):
     """``-E_s[ D(Z(s, pi(s))) ]`` for a distortion risk measure ``D`` (UDAC, Chen et al.).
 
     From "Diffusion Policies for Risk-Averse Behavior Modeling in Offline Reinforcement Learning"
@@ -94,6 +99,7 @@ class DistortedActorLoss(LossModule):
     default_keys = _AcceptedKeys
     out_keys = ["loss_actor", "distorted_value", "perturbation_size", "perturbation_preactivation"]
 
+    _carried_networks = ("actor_network", "qvalue_network")
     actor_network: PerturbationActor
     qvalue_network: TensorDictModule
     actor_network_params: TensorDictParams
@@ -152,11 +158,11 @@ class DistortedActorLoss(LossModule):
     def _detached_qvalue_params(self):
         return self.qvalue_network_params.detach()
 
-    def quantile_levels(self, batch: torch.Size, device=None) -> torch.Tensor:
+    def quantile_levels(self, batch: torch.Size, device=None, dtype=None) -> torch.Tensor:
         """The levels ``[..., n]`` at which the critic is read for the distorted expectation."""
         if self.estimator == "weights":
             return self._grid_taus.expand(*batch, self.num_tau_samples)
-        u = torch.rand(*batch, self.num_tau_samples, device=device)
+        u = torch.rand(*batch, self.num_tau_samples, device=device, dtype=dtype)
         return self.distortion(u).clamp(0.0, 1.0)
 
     def distorted_value(self, quantiles: torch.Tensor) -> torch.Tensor:
@@ -183,7 +189,9 @@ class DistortedActorLoss(LossModule):
         """``D(Z(s, a))`` ``[...]`` as the actor maximises it: :meth:`critic_quantiles` at
         :meth:`quantile_levels`, then :meth:`distorted_value`. Gradients flow into ``action`` and
         not into the critic's parameters."""
-        tau = self.quantile_levels(observation.shape[:-1], device=observation.device)
+        tau = self.quantile_levels(
+            observation.shape[:-1], device=observation.device, dtype=observation.dtype
+        )
         return self.distorted_value(self.critic_quantiles(observation, action, tau))
 
     def actor_loss(self, tensordict: TensorDictBase) -> tuple[torch.Tensor, dict]:

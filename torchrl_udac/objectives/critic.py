@@ -14,6 +14,7 @@ from torchrl.objectives.value.functional import td0_return_estimate
 
 from torchrl_udac.modules.actor import PerturbationActor
 from torchrl_udac.objectives._common import (
+    CarriesItsNetworks,
     TD0QuantileTargets,
     check_reduction,
     evaluate_quantiles,
@@ -25,7 +26,7 @@ from torchrl_udac.objectives.functional import conservative_gap
 __all__ = ["QuantileCriticLoss"]
 
 
-class QuantileCriticLoss(TD0QuantileTargets, LossModule):
+class QuantileCriticLoss(CarriesItsNetworks, TD0QuantileTargets, LossModule):
     """Distributional TD loss of twin implicit quantile critics (UDAC, Chen et al.).
 
     From "Diffusion Policies for Risk-Averse Behavior Modeling in Offline Reinforcement Learning"
@@ -147,6 +148,7 @@ class QuantileCriticLoss(TD0QuantileTargets, LossModule):
     default_value_estimator = ValueEstimators.TD0
     _conservative_keys = ["loss_conservative", "conservative_gap"]
 
+    _carried_networks = ("actor_network", "qvalue_network")
     actor_network: PerturbationActor
     qvalue_network: TensorDictModule
     actor_network_params: TensorDictParams
@@ -228,7 +230,9 @@ class QuantileCriticLoss(TD0QuantileTargets, LossModule):
             beta = self.actor_network.sample_behavior(next_obs)
             with self.target_actor_network_params.to_module(self.actor_network):
                 next_action = self.actor_network.perturb(next_obs, beta)
-            tau = torch.rand(*batch, self.num_target_quantiles, device=next_obs.device)
+            tau = torch.rand(
+                *batch, self.num_target_quantiles, device=next_obs.device, dtype=next_obs.dtype
+            )
             with self.target_qvalue_network_params.to_module(self.qvalue_network):
                 next_q = evaluate_quantiles(self.qvalue_network, keys, next_obs, next_action, tau)
             next_q = next_q.min(dim=-2).values
@@ -291,7 +295,7 @@ class QuantileCriticLoss(TD0QuantileTargets, LossModule):
         action = get_key(tensordict, keys.action)
         target = self.target_quantiles(tensordict)  # [..., K]
         batch = obs.shape[:-1]
-        tau = torch.rand(*batch, self.num_quantiles, device=obs.device)
+        tau = torch.rand(*batch, self.num_quantiles, device=obs.device, dtype=obs.dtype)
         quantiles = evaluate_quantiles(self.qvalue_network, keys, obs, action, tau)  # [..., E, N]
         loss = self.critics_quantile_loss(quantiles, target, tau)
         metadata = {

@@ -12,12 +12,12 @@ from torchrl.objectives.common import LossModule
 
 from torchrl_udac.modules.classifier import GuidanceClassifier
 from torchrl_udac.modules.diffusion import DiffusionBehaviorModel
-from torchrl_udac.objectives._common import check_reduction, get_key
+from torchrl_udac.objectives._common import CarriesItsNetworks, check_reduction, get_key
 
 __all__ = ["GuidedDiffusionBCLoss"]
 
 
-class GuidedDiffusionBCLoss(LossModule):
+class GuidedDiffusionBCLoss(CarriesItsNetworks, LossModule):
     """Diffusion behaviour cloning with an optional guidance classifier (UDAC, Chen et al.).
 
     From "Diffusion Policies for Risk-Averse Behavior Modeling in Offline Reinforcement Learning"
@@ -68,6 +68,7 @@ class GuidedDiffusionBCLoss(LossModule):
     default_keys = _AcceptedKeys
     out_keys = ["loss_diffusion", "loss_classifier", "classifier_accuracy"]
 
+    _carried_networks = ("behavior_network", "classifier_network")
     behavior_network: DiffusionBehaviorModel
     behavior_network_params: TensorDictParams
     target_behavior_network_params: TensorDictParams

@@ -191,7 +191,9 @@ class DistributionalSACLoss(TD0QuantileTargets, LossModule):
         batch = next_obs.shape[:-1]
         with torch.no_grad():
             next_action, next_log_prob = self.sample_action(next_obs)
-            tau = torch.rand(*batch, self.num_target_quantiles, device=next_obs.device)
+            tau = torch.rand(
+                *batch, self.num_target_quantiles, device=next_obs.device, dtype=next_obs.dtype
+            )
             with self.target_qvalue_network_params.to_module(self.qvalue_network):
                 next_q = evaluate_quantiles(self.qvalue_network, keys, next_obs, next_action, tau)
             next_q = next_q.min(dim=-2).values - self.alpha * next_log_prob.unsqueeze(-1)
@@ -206,7 +208,7 @@ class DistributionalSACLoss(TD0QuantileTargets, LossModule):
         action = get_key(tensordict, keys.action)
         target = self.target_quantiles(tensordict)  # [..., K]
         batch = obs.shape[:-1]
-        tau = torch.rand(*batch, self.num_quantiles, device=obs.device)
+        tau = torch.rand(*batch, self.num_quantiles, device=obs.device, dtype=obs.dtype)
         quantiles = evaluate_quantiles(self.qvalue_network, keys, obs, action, tau)  # [..., E, N]
         loss = self.critics_quantile_loss(quantiles, target, tau)
         metadata = {
@@ -221,7 +223,7 @@ class DistributionalSACLoss(TD0QuantileTargets, LossModule):
         keys = self.tensor_keys
         obs = get_key(tensordict, keys.observation)
         action, log_prob = self.sample_action(obs)
-        tau = torch.rand(*obs.shape[:-1], self.num_quantiles, device=obs.device)
+        tau = torch.rand(*obs.shape[:-1], self.num_quantiles, device=obs.device, dtype=obs.dtype)
         with self.qvalue_network_params.detach().to_module(self.qvalue_network):
             quantiles = evaluate_quantiles(self.qvalue_network, keys, obs, action, tau)
         value = quantiles.min(dim=-2).values.mean(-1)
