@@ -80,6 +80,26 @@ def test_actor_step_uses_critic_after_its_update(monkeypatch):
     assert order == ["qvalue", "diffusion", "classifier", "actor"]
 
 
+def test_behavior_grad_lets_the_actor_loss_train_the_diffusion_model():
+    def one_step(behavior_grad):
+        _, _, loss = tiny_udac(behavior_grad=behavior_grad)
+        stepper = UDACStepper(loss)
+        torch.manual_seed(1)
+        out = stepper.step(None, tiny_dataset(8))
+        return loss.actor_network, out
+
+    (plain, out_plain), (through, out_through) = one_step(False), one_step(True)
+    # the same step, so the same actor loss and the same perturbation network after it
+    assert torch.equal(out_plain["loss_actor"], out_through["loss_actor"])
+    for a, b in zip(plain.perturbation.parameters(), through.perturbation.parameters()):
+        assert torch.equal(a, b)
+    # and a second step of the diffusion model, on the actor loss's gradient
+    pairs = zip(
+        plain.behavior.noise_predictor.parameters(), through.behavior.noise_predictor.parameters()
+    )
+    assert not all(torch.equal(a, b) for a, b in pairs)
+
+
 def test_classifier_pretraining_changes_only_the_classifier():
     trainer = tiny_trainer(2, classifier_pretrain_steps=2)
     loss = trainer.loss

@@ -64,7 +64,9 @@ class UDACStepper(OptimizerStateMixin, OptimizationStepper):
     conservative weight); an Adam step of the diffusion model on
     ``loss_diffusion`` and of the guidance classifier on ``loss_classifier`` (when the loss has a
     classifier and the batch has labels); an Adam step of the perturbation network on
-    ``loss_actor``, computed with the critics just updated; then ``SoftUpdate(loss, tau)`` of the
+    ``loss_actor``, computed with the critics just updated (with the loss's
+    ``behavior_grad=True``, of the diffusion model as well, on the same gradient: a second step
+    of its optimiser); then ``SoftUpdate(loss, tau)`` of the
     target critics and target perturbation network. So targets move exactly once per gradient
     step. The first ``classifier_pretrain_steps`` calls are classifier-only steps (the
     paper's pre-training of the guidance classifier): nothing else, targets included, changes.
@@ -169,13 +171,18 @@ class UDACStepper(OptimizerStateMixin, OptimizationStepper):
         """Whether the next step leaves the actor as it is (pre-training or actor warm-up)."""
         return self.steps_done < self.classifier_pretrain_steps + self.actor_warmup_steps
 
-    def _apply(self, name: str, value: torch.Tensor) -> torch.Tensor:
-        optimizer = self.optimizers[name]
-        optimizer.zero_grad(set_to_none=True)
+    def _apply(self, name: str, value: torch.Tensor, *also: str) -> torch.Tensor:
+        """Backpropagates ``value`` and steps the optimiser of ``name`` (and of the groups in
+        ``also``, on the same gradient), each group clipped apart; returns ``name``'s
+        gradient norm."""
+        groups = (name, *also)
+        for group in groups:
+            self.optimizers[group].zero_grad(set_to_none=True)
         value.backward()
-        norm = clip_gradients(self.param_groups[name], self.clip_grad_norm)
-        optimizer.step()
-        return norm.detach()
+        norms = [clip_gradients(self.param_groups[group], self.clip_grad_norm) for group in groups]
+        for group in groups:
+            self.optimizers[group].step()
+        return norms[0].detach()
 
     def _classifier_step(self, batch: TensorDictBase, out: dict[str, torch.Tensor]) -> None:
         behavior_loss = self.loss.behavior_loss
@@ -224,7 +231,9 @@ class UDACStepper(OptimizerStateMixin, OptimizationStepper):
             out.update({k: v.detach() for k, v in meta.items()})
         if not self.actor_frozen:
             actor = self.loss.actor_objective(sub_batch)
-            out["grad_norm_actor"] = self._apply("actor", actor["loss_actor"])
+            # behavior_grad: the actor loss trains the diffusion model too (its second step)
+            also = ("diffusion",) if self.loss.actor_objective.behavior_grad else ()
+            out["grad_norm_actor"] = self._apply("actor", actor["loss_actor"], *also)
             out.update({f"actor_{k}" if k in out else k: v.detach() for k, v in actor.items()})
         self.target_updater.step()
         self.steps_done += 1
