@@ -274,6 +274,17 @@ def test_unknown_key_raises(name, make_networks):
         loss.set_keys(not_a_key="x")
 
 
+@pytest.mark.parametrize("name", ["critic", "actor", "udac"])
+def test_a_critic_reading_other_keys_than_the_loss_gives_it_is_named(
+    name, make_networks, make_batch
+):
+    loss = make_loss(name, make_networks())  # the critic reads "observation"
+    loss.set_keys(observation="obs")
+    data = make_batch(8, keys={"observation": "obs"})
+    with pytest.raises(KeyError, match=r"The quantile critic reads \['observation'\].*set_keys"):
+        loss(data)
+
+
 @pytest.mark.parametrize("name", LOSS_NAMES)
 def test_reductions_agree(name, make_networks, make_batch):
     nets = make_networks(guidance_scale=1.0)

@@ -20,9 +20,17 @@ def evaluate_quantiles(
 ) -> torch.Tensor:
     """Runs a quantile critic module on ``(observation, action, tau)``: ``[..., num_critics, n]``."""
     batch = tau.shape[:-1]
-    td = TensorDict(
-        {keys.observation: observation, keys.action: action, keys.tau: tau}, batch_size=batch
-    )
+    fed = (keys.observation, keys.action, keys.tau)
+    given = {unravel_key(key) for key in fed}
+    unfed = [key for key in network.in_keys if unravel_key(key) not in given]
+    if unfed:
+        raise KeyError(
+            f"The quantile critic reads {unfed}, which the loss does not give it: it writes the "
+            f"observation, action and levels under its keys {list(fed)} (tensor_keys "
+            "observation, action and tau). Build the critic with those in_keys, or set the "
+            "loss's keys to the critic's with loss.set_keys(...)."
+        )
+    td = TensorDict(dict(zip(fed, (observation, action, tau))), batch_size=batch)
     quantiles = network(td).get(keys.quantiles)
     if quantiles.dim() != tau.dim() + 1:
         raise ValueError(
