@@ -214,7 +214,9 @@ def evaluate_policy(
 
     The policy runs under ``torch.no_grad()`` and TorchRL's exploration type ``DETERMINISTIC``
     when ``deterministic`` (else ``RANDOM``); what the policy does under that mode is up to the
-    policy (UDAC's actor still samples its diffusion behaviour action). A policy that needs
+    policy (UDAC's actor, with its default ``sampling="auto"``, then runs its diffusion chain
+    deterministically: from ``a_N = 0``, without noise; ``sampling="stochastic"`` samples it
+    whatever the mode). A policy that needs
     gradients internally (e.g. classifier guidance) must enable them itself.
 
     Args:
