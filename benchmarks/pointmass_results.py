@@ -208,7 +208,10 @@ def execute(
     ``echo`` also copies it to this process's (one run at a time).
     """
     run.output_dir.mkdir(parents=True, exist_ok=True)
-    argv = run.argv if resume_from is None else [*run.argv, "--resume"]
+    if resume_from is not None:
+        argv = [*run.argv, "--resume"]
+    else:  # a new run, or one redone with --force: what the folder holds is replaced
+        argv = [*run.argv, "--overwrite"] if run.done or run.checkpoint.is_file() else run.argv
     start = time.perf_counter()
     if in_process:
         from torchrl_udac.cli import main

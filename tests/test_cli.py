@@ -298,10 +298,27 @@ def test_resume_on_rebuilt_data_is_refused(tmp_path):
     digest = dataset_digest(recipe_dataset_id("riskypointmass", budget=BUDGET), root)
     assert json.loads((run / "results.json").read_text())["dataset_sha256"] == digest
     saved = (run / "checkpoint.pt").read_bytes()
+    config = (run / "config.json").read_text()
     _write_pointmass(root, seed=1)  # the same id, other data
     with pytest.raises(CheckpointError, match=f"was trained on data with digest {digest}"):
-        main([*base, "--resume", "--eval-interval", "0"])
+        main([*base, "--resume", "--eval-interval", "0", "--steps", "6"])
     assert (run / "checkpoint.pt").read_bytes() == saved  # the run is left as it was
+    assert (run / "config.json").read_text() == config  # and so is its description
+
+
+def test_train_refuses_a_folder_that_holds_a_run(datasets_root, tmp_path):
+    run = tmp_path / "run"
+    base = ["train", *TINY, "--datasets-root", datasets_root, "--output-dir", str(run)]
+    base += ["--no-plots", "--eval-interval", "0"]
+    assert main([*base, "--steps", "2"]) == 0
+    saved = {name: (run / name).read_bytes() for name in ("checkpoint.pt", "results.json")}
+    with pytest.raises(FileExistsError, match="holds a run .*--resume.*--overwrite"):
+        main([*base, "--steps", "4"])
+    assert {name: (run / name).read_bytes() for name in saved} == saved
+    with pytest.raises(ValueError, match="pass one"):
+        main([*base, "--resume", "--overwrite"])
+    assert main([*base, "--steps", "4", "--overwrite"]) == 0  # asked for: replaced
+    assert json.loads((run / "results.json").read_text())["steps"] == 4
 
 
 def test_n_step_targets_reach_the_training_data(datasets_root, tmp_path, capsys):

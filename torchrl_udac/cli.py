@@ -134,6 +134,8 @@ class TrainConfig:
         output_dir: where logs, checkpoint, results and figures go.
         resume: continue from ``output_dir/checkpoint.pt`` when it exists (refused when the
             dataset's arrays differ from those the checkpoint was trained on).
+        overwrite: start over in an ``output_dir`` that holds a run (its ``checkpoint.pt`` or
+            ``results.json``), replacing it; without it or ``resume`` such a folder is refused.
         progress: show a progress bar.
         plots: write the figures.
     """
@@ -190,6 +192,7 @@ class TrainConfig:
     checkpoint_interval: int = 50
     output_dir: str = "runs/udac-riskypointmass"
     resume: bool = False
+    overwrite: bool = False
     progress: bool = True
     plots: bool = True
 
@@ -223,6 +226,10 @@ class TrainConfig:
         if self.threads is not None and self.threads < 0:
             raise ValueError(
                 f"--threads must be positive (or 0: keep the current count), got {self.threads}."
+            )
+        if self.resume and self.overwrite:
+            raise ValueError(
+                "--resume continues the run in --output-dir and --overwrite replaces it; pass one."
             )
         method = self.method_key
         baseline = is_baseline(method)
@@ -627,8 +634,13 @@ def _train_validated(config: TrainConfig) -> dict[str, Any]:
     method = config.method_key
     baseline = is_baseline(method)
     output_dir = Path(config.output_dir)
+    held = [name for name in ("checkpoint.pt", "results.json") if (output_dir / name).is_file()]
+    if held and not (config.resume or config.overwrite):
+        raise FileExistsError(
+            f"{output_dir} holds a run ({', '.join(held)}); pass --resume to continue it, "
+            "--overwrite to start over and replace it, or another --output-dir."
+        )
     output_dir.mkdir(parents=True, exist_ok=True)
-    atomic_write_text(output_dir / "config.json", json.dumps(asdict(config), indent=1))
     dataset_id = config.dataset_id or build_dataset(
         config.recipe,
         seed=config.dataset_seed,
@@ -737,6 +749,8 @@ def _train_validated(config: TrainConfig) -> dict[str, Any]:
         )
         if config.resume and checkpoint.is_file():
             print(f"[udac] resuming {checkpoint} at step {trainer.resume()}")
+        # once a resume has been accepted, so that it describes the checkpoint
+        atomic_write_text(output_dir / "config.json", json.dumps(asdict(config), indent=1))
         start_step = trainer.step
         run = trainer.train()
         rate = run["updates_per_second"]

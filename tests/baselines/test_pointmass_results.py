@@ -166,9 +166,13 @@ def test_an_interrupted_run_resumes_from_its_checkpoint(harness, datasets_root, 
     record = json.loads((cut / "td3bc/seed0/run.json").read_text())
     assert record["resumed_at_step"] == 2 and "--resume" not in record["command"]
     assert "(resumed at step 2)" in (cut / "results.md").read_text()
-    # --force starts over instead.
+    # --force starts over instead, replacing the finished run.
     assert harness.main(["--output", str(cut), *grid, "--dry-run", "--force"]) == 0
     assert "--resume" not in capsys.readouterr().out
+    assert harness.main(["--output", str(cut), *grid, "--force"]) == 0
+    redone = json.loads((cut / "td3bc/seed0/results.json").read_text())
+    assert redone["returns"] == uninterrupted["returns"]
+    assert "resumed_at_step" not in json.loads((cut / "td3bc/seed0/run.json").read_text())
 
 
 def test_a_named_run_is_reported_under_its_name(harness, datasets_root, tmp_path, capsys):  # noqa: F811
