@@ -120,3 +120,14 @@ def test_distributional_config_validation():
         SACConfig(critic="quantile", num_quantiles=0)
     with pytest.raises(ValueError, match="two or more hidden sizes"):
         make_dsac_critic(4, 2, (16,))
+
+
+class _NotAWeight:
+    """A pickled object that ``weights_only`` loading refuses to build."""
+
+
+def test_a_sac_file_holding_objects_is_refused_unrun(tmp_path):
+    path = tmp_path / "actor.pt"
+    torch.save({"format": "torchrl_udac.sac_actor/1", "object": _NotAWeight()}, path)
+    with pytest.raises(ValueError, match="holds more than tensors and plain values"):
+        load_sac_actor(path)

@@ -15,6 +15,7 @@ behaviour policies.
 from __future__ import annotations
 
 import os
+import pickle
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
@@ -302,7 +303,13 @@ def load_sac_actor(path: str | os.PathLike, *, device: str | torch.device = "cpu
     The returned actor samples actions by default; run it under
     ``set_exploration_type(ExplorationType.DETERMINISTIC)`` for its deterministic action.
     """
-    payload = torch.load(Path(path), map_location="cpu", weights_only=False)
+    try:  # tensors and plain values only: nothing in the file is run
+        payload = torch.load(Path(path), map_location="cpu", weights_only=True)
+    except pickle.UnpicklingError as err:
+        raise ValueError(
+            f"{path} holds more than tensors and plain values ({err}); it was not written by "
+            "save_sac_checkpoint."
+        ) from err
     if not isinstance(payload, dict) or payload.get("format") != "torchrl_udac.sac_actor/1":
         raise ValueError(f"{path} is not a SAC actor checkpoint written by save_sac_checkpoint.")
     actor = make_sac_actor(
