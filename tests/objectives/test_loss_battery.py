@@ -178,9 +178,12 @@ def test_target_parameters_get_no_gradient(name, make_networks, make_batch):
     assert not any("target_" in n for n, _ in loss.named_parameters())
 
 
+@pytest.mark.parametrize("cast", [False, True], ids=["as-built", "cast"])
 @pytest.mark.parametrize("name", WITH_TARGETS)
-def test_soft_update_moves_targets_and_shares_the_behavior_model(name, make_networks):
+def test_soft_update_moves_targets_and_shares_the_behavior_model(name, cast, make_networks):
     loss = make_loss(name, make_networks())
+    if cast:  # a cast (as a move to a GPU) keeps the behaviour model shared
+        loss.double()
     tau = 0.25
     updater = SoftUpdate(loss, tau=tau)
     live_q, target_q = loss.qvalue_network_params, loss.target_qvalue_network_params

@@ -213,6 +213,11 @@ class QuantileCriticLoss(CarriesItsNetworks, TD0QuantileTargets, LossModule):
         self.num_policy_actions = int(num_policy_actions)
         self.conservative_temperature = float(conservative_temperature)
 
+    def _apply(self, fn, *args, **kwargs):
+        out = super()._apply(fn, *args, **kwargs)
+        share_behavior_with_target(self)  # a cast gives the live tensors new storage
+        return out
+
     @property
     def out_keys(self):
         keys = ["loss_qvalue", "quantile_mean", "target_quantile_mean", "td_error"]
