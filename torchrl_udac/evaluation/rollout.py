@@ -216,8 +216,8 @@ def evaluate_policy(
     when ``deterministic`` (else ``RANDOM``); what the policy does under that mode is up to the
     policy (UDAC's actor, with its default ``sampling="auto"``, then runs its diffusion chain
     deterministically: from ``a_N = 0``, without noise; ``sampling="stochastic"`` samples it
-    whatever the mode). A policy that needs
-    gradients internally (e.g. classifier guidance) must enable them itself.
+    whatever the mode). A policy that needs gradients internally (e.g. classifier guidance)
+    must enable them itself.
 
     Args:
         env: a TorchRL environment; the policy reads its ``"observation"``.

@@ -48,9 +48,9 @@ class CarriesItsNetworks:
     copy of its parameters and buffers (``<name>_params``). A cast of the loss moves that copy;
     the parameters, shared with the network, move in place, and the network's own buffers (its
     action bounds, noise schedule, step embedding) would stay behind. UDAC's losses call their
-    networks directly (their sampling must not depend on which parameters are swapped in), and
-    the actor is also the policy that is evaluated, so the networks named in
-    ``_carried_networks`` are moved with the loss. A mixin placed before
+    networks' methods directly (``sample_behavior``, ``perturb``: their sampling must not follow
+    TorchRL's exploration type), and the actor is also the policy that is evaluated, so the
+    networks named in ``_carried_networks`` are moved with the loss. A mixin placed before
     :class:`~torchrl.objectives.LossModule`.
     """
 
