@@ -67,8 +67,9 @@ class UDACStepper(OptimizerStateMixin, OptimizationStepper):
     ``loss_actor``, computed with the critics just updated (with the loss's
     ``behavior_grad=True``, of the diffusion model as well, on the same gradient: a second step
     of its optimiser); then ``SoftUpdate(loss, tau)`` of the target critics and target
-    perturbation network. So targets move exactly once per gradient step. The first ``classifier_pretrain_steps`` calls are classifier-only steps (the
-    paper's pre-training of the guidance classifier): nothing else, targets included, changes.
+    perturbation network. So targets move exactly once per gradient step. The first
+    ``classifier_pretrain_steps`` calls are classifier-only steps (the paper's pre-training of
+    the guidance classifier): nothing else, targets included, changes.
     The next ``actor_warmup_steps`` calls (0 by default, as published) are full steps without
     the actor's: the critics learn the value of the initial perturbation of behaviour samples
     before the actor follows them.
