@@ -17,7 +17,7 @@ Usage::
     python benchmarks/results_glance.py \\
         --row "the seed-2 draw=runs/draw2-udac/udac" \\
         --row "the seed-2 draw=runs/draw2-baselines/iql" \\
-        [--alias "UDAC + 10-step targets=the variant"] [--bold-seeds 5]
+        [--alias "UDAC + 10-step targets + pre-tanh penalty 0.01, lambda 1=the variant"] [--bold-seeds 5]
 """
 
 from __future__ import annotations
