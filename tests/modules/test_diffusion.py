@@ -131,7 +131,7 @@ def reference_guided_sample(model, observation, w, generator):
             eps = model.predict_noise(a, t, observation)
             a0 = sched.predict_start_from_noise(a, t, eps).clamp(-1.0, 1.0)
             mean, var = sched.q_posterior(a0, a, t)
-        grad = model.classifier.log_prob_grad(a, observation, t, model.guidance_class)
+        grad = model.classifier.log_prob_grad(a, t, observation, model.guidance_class)
         mean = mean + w * var * grad
         if step > 0:
             a = mean + var.sqrt() * torch.randn(shape, generator=generator)

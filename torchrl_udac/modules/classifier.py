@@ -35,7 +35,7 @@ class GuidanceClassifier(nn.Module):
 
     Examples:
         >>> clf = GuidanceClassifier(3, 2, num_classes=4, hidden_sizes=(16,))
-        >>> clf(torch.zeros(5, 2), torch.zeros(5, 3), torch.zeros(5, dtype=torch.long)).shape
+        >>> clf(torch.zeros(5, 2), torch.zeros(5, dtype=torch.long), torch.zeros(5, 3)).shape
         torch.Size([5, 4])
     """
 
@@ -59,20 +59,20 @@ class GuidanceClassifier(nn.Module):
         )
 
     def forward(
-        self, noisy_action: torch.Tensor, observation: torch.Tensor, step: torch.Tensor
+        self, noisy_action: torch.Tensor, step: torch.Tensor, observation: torch.Tensor
     ) -> torch.Tensor:
         return self.net(torch.cat([noisy_action, self.step_embedding(step), observation], dim=-1))
 
     def log_prob_grad(
         self,
         noisy_action: torch.Tensor,
-        observation: torch.Tensor,
         step: torch.Tensor,
+        observation: torch.Tensor,
         target_class: int,
     ) -> torch.Tensor:
         """``grad_a log c(target_class | a, s, t)`` at ``a = noisy_action`` (no parameter gradients)."""
         with torch.enable_grad():
             a = noisy_action.detach().requires_grad_(True)
-            log_p = self(a, observation.detach(), step).log_softmax(-1)[..., target_class]
+            log_p = self(a, step, observation.detach()).log_softmax(-1)[..., target_class]
             (grad,) = torch.autograd.grad(log_p.sum(), a)
         return grad

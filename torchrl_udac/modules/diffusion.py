@@ -233,7 +233,7 @@ class DiffusionBehaviorModel(TensorDictModuleBase):
                 # the posterior variance of the last step is exactly 0, so is its guidance shift
                 if guided and step > 0:
                     grad_log_p = self.classifier.log_prob_grad(
-                        a, observation, t, self.guidance_class
+                        a, t, observation, self.guidance_class
                     )
                     mean = mean + w * var * grad_log_p
                 if step > 0 and not deterministic:

@@ -130,8 +130,10 @@ class QuantileCriticLoss(CarriesItsNetworks, TD0QuantileTargets, LossModule):
             steps_to_next_obs (NestedKey): optional; the steps ``m`` from the observation to
                 the next one in multi-step transitions
                 (:func:`~torchrl_udac.data.n_step_transitions_`), whose targets bootstrap with
-                ``gamma^m``. Absent, every transition is one step. Defaults to
-                ``"steps_to_next_obs"``.
+                ``gamma^m``. Absent, every transition is one step. Being optional, it is not
+                among ``in_keys`` (as TorchRL leaves its optional ``priority_weight`` out), so a
+                ``data.select(*loss.in_keys)`` of multi-step data must select it too. Defaults
+                to ``"steps_to_next_obs"``.
         """
 
         observation: NestedKey = "observation"

@@ -120,7 +120,7 @@ class GuidedDiffusionBCLoss(CarriesItsNetworks, LossModule):
                 f"Guidance labels must lie in [0, {num_classes - 1}] for a {num_classes}-class "
                 f"classifier; got values in [{int(label.min())}, {int(label.max())}]."
             )
-        logits = self.classifier_network(noisy_action.detach(), obs, step)
+        logits = self.classifier_network(noisy_action.detach(), step, obs)
         loss = F.cross_entropy(logits.flatten(0, -2), label.flatten(), reduction="none")
         loss = loss.view(label.shape)
         accuracy = (logits.argmax(-1) == label).float().mean()

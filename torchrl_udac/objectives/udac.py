@@ -84,8 +84,9 @@ class UDACLoss(LossModule):
             quantiles (NestedKey): the critic's output. Defaults to ``"quantiles"``.
             label (NestedKey): the guidance label. Defaults to ``"guidance_label"``.
             steps_to_next_obs (NestedKey): optional; the steps of multi-step transitions (see
-                :class:`~torchrl_udac.objectives.QuantileCriticLoss`). Defaults to
-                ``"steps_to_next_obs"``.
+                :class:`~torchrl_udac.objectives.QuantileCriticLoss`); not among ``in_keys``,
+                so a ``data.select(*loss.in_keys)`` of multi-step data must select it too.
+                Defaults to ``"steps_to_next_obs"``.
         """
 
         observation: NestedKey = "observation"
