@@ -398,3 +398,24 @@ def test_errors_are_clear(datasets_root, tmp_path):
         main(["report", str(tmp_path)])
     with pytest.raises(ValueError, match="JSON object"):
         TrainConfig(distortion_params="[1]").model_kwargs()
+
+
+def test_trajectory_figures_show_positions_when_observations_are_normalised(
+    datasets_root, tmp_path, monkeypatch
+):
+    import torchrl_udac.evaluation as evaluation
+
+    drawn = []
+    monkeypatch.setattr(
+        evaluation, "plot_trajectories", lambda result, *a, **k: drawn.append(result)
+    )
+    run = tmp_path / "run"
+    argv = ["train", *TINY, "--datasets-root", datasets_root, "--output-dir", str(run)]
+    assert main([*argv, "--normalize-observations", "--eval-interval", "0"]) == 0
+    assert main(["evaluate", "--checkpoint", str(run / "checkpoint.pt"), "--episodes", "2"]) == 0
+    assert len(drawn) == 2  # the run's figure and the evaluation's
+    for result in drawn:
+        for path in result.observations:
+            # Risky PointMass: the goal (0.1, 0.1) in dims 2, 3 and positions in [0, 1]^2
+            np.testing.assert_allclose(path[:, 2:], 0.1, atol=1e-5)
+            assert ((0.0 <= path[:, :2]) & (path[:, :2] <= 1.0)).all()

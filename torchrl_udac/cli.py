@@ -22,7 +22,7 @@ import os
 import sys
 from collections.abc import Iterator, Mapping, Sequence
 from contextlib import contextmanager
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass, fields, replace
 from functools import partial
 from pathlib import Path
 from typing import Any
@@ -521,6 +521,30 @@ def _display_name(method: str) -> str:
     return METHODS[canonical_method(method)]
 
 
+def _env_observations(result: Any, stats: Any) -> Any:
+    """``result`` with its recorded observations as the environment gives them, before the
+    observation normalisation of the evaluation environment (``stats``: its ``loc`` and
+    ``scale``, or ``None`` when there is none), so that the trajectory figure shows positions.
+
+    Examples:
+        >>> import numpy as np
+        >>> from tensordict import TensorDict
+        >>> from torchrl_udac.evaluation import EvaluationResult
+        >>> result = EvaluationResult(np.zeros(1), np.ones(1, int), np.zeros(1, bool),
+        ...                           observations=[np.array([[0.0, 1.0], [2.0, -1.0]])])
+        >>> stats = TensorDict({"loc": torch.tensor([0.5, 1.0]),
+        ...                     "scale": torch.tensor([0.25, 2.0])}, [])
+        >>> _env_observations(result, stats).observations[0].tolist()
+        [[0.5, 3.0], [1.0, -1.0]]
+    """
+    if stats is None or result.observations is None:
+        return result
+    loc = stats["loc"].detach().cpu().double().numpy()
+    scale = stats["scale"].detach().cpu().double().numpy()
+    raw = [path * scale + loc for path in result.observations]
+    return replace(result, observations=raw)
+
+
 def _finish(
     result: Any,
     *,
@@ -530,8 +554,13 @@ def _finish(
     history: Sequence[dict[str, Any]],
     plots: bool,
     extra: dict[str, Any],
+    observation_stats: Any = None,
 ) -> dict[str, Any]:
-    """Prints the risk table and writes results.json, results.md and the figures."""
+    """Prints the risk table and writes results.json, results.md and the figures.
+
+    ``observation_stats``: the normalisation of the evaluation environment's observations, if
+    any; the trajectory figure undoes it.
+    """
     metrics = {k: float(v) for k, v in result.metrics.items()}
     table = _table({method: [metrics]}, env_id)
     print(table.to_markdown(), end="")
@@ -558,7 +587,7 @@ def _finish(
         nav = NAVIGATION_TASKS.get(env_id)
         if nav is not None and result.observations is not None:
             plot_trajectories(
-                result,
+                _env_observations(result, observation_stats),
                 output_dir / "trajectories.png",
                 risky_center=nav["risky_center"],
                 risky_radius=nav["risky_radius"],
@@ -768,6 +797,7 @@ def _train_validated(config: TrainConfig) -> dict[str, Any]:
         output_dir=output_dir,
         history=trainer.evaluations,
         plots=config.plots,
+        observation_stats=stats,
         extra={
             "dataset_id": dataset_id,
             "dataset_sha256": digest,
@@ -837,20 +867,24 @@ def load_trained(
     return policy, loss, payload
 
 
+def _observation_stats(extra: Mapping[str, Any]):
+    """The observation normalisation (``loc``, ``scale``) a checkpoint's run used, or ``None``."""
+    from tensordict import TensorDict
+
+    stats = extra.get("observation_stats")
+    return None if stats is None else TensorDict(stats, batch_size=[])
+
+
 def evaluation_env(payload: Mapping[str, Any], *, device: str | torch.device = "cpu"):
     """The evaluation environment of a ``udac train`` checkpoint (the ``payload`` that
     :func:`load_trained` returns), built as the run built it: same task, reward preset, batch of
     environments and observation normalisation. ``udac evaluate`` uses it."""
-    from tensordict import TensorDict
-
     extra, config = payload["extra"], payload["config"]
-    stats = extra.get("observation_stats")
-    stats = None if stats is None else TensorDict(stats, batch_size=[])
     return _make_eval_env(
         extra["env_id"],
         config.get("reward_preset"),
         str(device),
-        stats,
+        _observation_stats(extra),
         config.get("eval_num_envs", 1),
         extra.get("reward_level", "medium"),
     )
@@ -919,6 +953,7 @@ def _evaluate(args: argparse.Namespace) -> dict[str, Any]:
         output_dir=output_dir,
         history=extra.get("evaluations", []),
         plots=args.plots,
+        observation_stats=_observation_stats(extra),
         extra={"checkpoint": str(path), "step": payload["step"], "seed": config.get("seed")},
     )
 
