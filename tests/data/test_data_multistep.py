@@ -99,3 +99,11 @@ def test_bad_input_is_refused():
     shuffled = _two_episodes()[torch.tensor([1, 0, 2, 3, 4])]
     with pytest.raises(ValueError, match="Transition 0's next observation .* trajectory order"):
         n_step_transitions_(shuffled, 2, 0.9)
+
+
+def test_out_of_order_error_names_the_dataset_episode_id():
+    td = _two_episodes()
+    td["episode"] = torch.tensor([5, 5, 5, 9, 9])
+    swapped = td[torch.tensor([0, 2, 1, 3, 4])]  # the first episode's steps 1 and 2 swapped
+    with pytest.raises(ValueError, match=r"Transition 0's .* \(id 5\)"):
+        n_step_transitions_(swapped, 2, 0.9)

@@ -86,9 +86,10 @@ def n_step_transitions_(td: TensorDictBase, n_steps: int, gamma: float) -> Tenso
     obs, next_obs = td.get("observation"), td.get(("next", "observation"))
     if follows.any() and not torch.equal(next_obs[:-1][follows], obs[1:][follows]):
         bad = int((next_obs[:-1] != obs[1:]).flatten(1).any(-1).logical_and(follows).nonzero()[0])
+        episode = td.get("episode")[bad] if "episode" in td.keys() else segment[bad]
         raise ValueError(
             f"Transition {bad}'s next observation is not the observation of transition "
-            f"{bad + 1}, in the same episode (id {int(segment[bad])}): multi-step targets "
+            f"{bad + 1}, in the same episode (id {int(episode)}): multi-step targets "
             "need the transitions in trajectory order, as the dataset loaders give them."
         )
     index = torch.arange(n)
