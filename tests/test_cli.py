@@ -419,3 +419,13 @@ def test_trajectory_figures_show_positions_when_observations_are_normalised(
             # Risky PointMass: the goal (0.1, 0.1) in dims 2, 3 and positions in [0, 1]^2
             np.testing.assert_allclose(path[:, 2:], 0.1, atol=1e-5)
             assert ((0.0 <= path[:, :2]) & (path[:, :2] <= 1.0)).all()
+
+
+def test_evaluate_defaults_to_the_run_episodes(datasets_root, tmp_path):
+    run = tmp_path / "run"
+    argv = ["train", *TINY, "--datasets-root", datasets_root, "--output-dir", str(run)]
+    main([*argv, "--steps", "2", "--no-plots", "--eval-interval", "0", "--eval-seed", "3"])
+    assert main(["evaluate", "--checkpoint", str(run / "checkpoint.pt"), "--no-plots"]) == 0
+    evaluation = json.loads((run / "evaluation" / "results.json").read_text())
+    recorded = json.loads((run / "results.json").read_text())["returns"]
+    assert evaluation["returns"] == pytest.approx(recorded)  # its 2 episodes from its seed 3

@@ -374,7 +374,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     evaluate = sub.add_parser("evaluate", help="evaluate a checkpoint of `udac train`")
     evaluate.add_argument("--checkpoint", required=True)
-    evaluate.add_argument("--episodes", type=int, default=100)
+    evaluate.add_argument(
+        "--episodes", type=int, default=None, help="default: the run's --eval-episodes"
+    )
     evaluate.add_argument("--seed", type=int, default=None, help="default: the run's eval seed")
     evaluate.add_argument("--output-dir", default=None, help="default: <run>/evaluation")
     evaluate.add_argument("--device", default="cpu")
