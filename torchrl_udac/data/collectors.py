@@ -118,8 +118,9 @@ def collect_episodes(
     Keyword Args:
         num_steps: stop after this many environment steps (the kept episodes hold at most
             this many transitions).
-        num_episodes: stop once this many complete episodes are gathered (exactly this many are
-            returned). At least one of ``num_steps``/``num_episodes`` is required.
+        num_episodes: stop once this many complete episodes are gathered (then exactly this
+            many are returned; fewer when ``num_steps`` runs out first). At least one of
+            ``num_steps``/``num_episodes`` is required.
         frames_per_batch: collector batch size.
         seed: seeds torch and the environment.
         deterministic: act with the policy's deterministic action (mode/mean) instead of
