@@ -74,6 +74,19 @@ def test_cvar_weight_closed_form():
     torch.testing.assert_close(w, torch.tensor([5.0, 5.0, 0.0, 0.0]))
 
 
+def test_callable_weight_is_zero_outside_the_range_of_its_map():
+    """A callable mapping onto ``[0, alpha]`` has CVaR's density, not a uniform one."""
+    callable_cvar, cvar = CallableDistortion(lambda u: 0.2 * u), CVaR(0.2)
+    tau = torch.tensor([0.05, 0.19, 0.21, 0.9])
+    torch.testing.assert_close(callable_cvar.weight(tau), cvar.weight(tau))
+    for got, want in zip(
+        fixed_quantile_weights(callable_cvar, 10), fixed_quantile_weights(cvar, 10)
+    ):
+        torch.testing.assert_close(got, want)
+    shifted = CallableDistortion(lambda u: 0.5 + 0.5 * u)
+    torch.testing.assert_close(shifted.weight(tau), torch.tensor([0.0, 0.0, 0.0, 2.0]))
+
+
 def test_fixed_quantile_weights_cvar_of_gaussian():
     mu, sigma, alpha = 1.0, 2.0, 0.1
     taus, weights = fixed_quantile_weights(CVaR(alpha), 10000, dtype=torch.float64)

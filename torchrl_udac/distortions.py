@@ -87,7 +87,8 @@ class Distortion:
     Subclasses implement :meth:`sample_map` (``u -> tau``). :meth:`weight` (the density of
     ``tau``) defaults to a numerical inversion of the sampling map followed by automatic
     differentiation, which is exact up to the bisection tolerance for any monotone,
-    differentiable map; subclasses with a closed form override it.
+    differentiable map; it is 0 outside the map's range ``[g(0), g(1)]`` (a map onto
+    ``[0, alpha]`` puts no weight above ``alpha``). Subclasses with a closed form override it.
     """
 
     name: str = "distortion"
@@ -112,11 +113,20 @@ class Distortion:
         return 0.5 * (lo + hi)
 
     def weight(self, tau: torch.Tensor) -> torch.Tensor:
-        """Density of ``tau = g(U)`` at ``tau`` (the weight of the fixed-quantile estimator)."""
+        """Density of ``tau = g(U)`` at ``tau`` (the weight of the fixed-quantile estimator).
+
+        Examples:
+            >>> import torch
+            >>> CallableDistortion(lambda u: 0.5 * u).weight(torch.tensor([0.25, 0.75]))
+            tensor([2., 0.])
+        """
         u = self.inverse_map(tau.detach()).clamp(_EPS, 1 - _EPS).requires_grad_(True)
         with torch.enable_grad():
             (grad,) = torch.autograd.grad(self.sample_map(u).sum(), u)
-        return 1.0 / grad.clamp_min(1e-12)
+        with torch.no_grad():
+            ends = self.sample_map(torch.tensor([0.0, 1.0], dtype=tau.dtype, device=tau.device))
+        inside = (tau >= ends[0]) & (tau <= ends[1])
+        return torch.where(inside, 1.0 / grad.clamp_min(1e-12), torch.zeros_like(grad))
 
     def __repr__(self) -> str:
         params = ", ".join(f"{k}={v}" for k, v in vars(self).items())
