@@ -166,6 +166,11 @@ def test_stepper_and_trainer_errors_are_clear():
         OfflineTrainer(
             **algo.trainer_kwargs(), replay_buffer=None, total_steps=2, actor_warmup_steps=1
         )
+    for name, value in (("critic_lr", 3e-4), ("actor_lr", 3e-4), ("tau", 0.01)):
+        with pytest.raises(ValueError, match=f"{name}: arguments of the UDAC step"):
+            OfflineTrainer(
+                **algo.trainer_kwargs(), replay_buffer=None, total_steps=2, **{name: value}
+            )
 
 
 def test_method_names_and_udac_variants():

@@ -127,7 +127,7 @@ class OfflineTrainer:
             ``"optimizers"`` entries, as :class:`UDACStepper` does; the UDAC step's own
             arguments (learning rates, ``tau``, ``clip_grad_norm``,
             ``classifier_pretrain_steps``, ``actor_warmup_steps``) are then not used and must
-            keep their defaults.
+            keep their defaults (a changed one raises ``ValueError``).
         policy (module, optional): the evaluated policy. Defaults to ``loss.actor_network``.
 
     Examples:
@@ -206,12 +206,24 @@ class OfflineTrainer:
                 classifier_pretrain_steps=classifier_pretrain_steps,
                 actor_warmup_steps=actor_warmup_steps,
             )
-        elif classifier_pretrain_steps or actor_warmup_steps or clip_grad_norm is not None:
-            raise ValueError(
-                "classifier_pretrain_steps, actor_warmup_steps and clip_grad_norm configure the "
-                "UDAC step; with a stepper given, configure the stepper itself and leave them at "
-                "their defaults."
-            )
+        else:
+            step_arguments = {
+                "critic_lr": (critic_lr, 1e-3),
+                "behavior_lr": (behavior_lr, 1e-3),
+                "actor_lr": (actor_lr, 1e-4),
+                "tau": (tau, 0.005),
+                "clip_grad_norm": (clip_grad_norm, None),
+                "classifier_pretrain_steps": (classifier_pretrain_steps, 0),
+                "actor_warmup_steps": (actor_warmup_steps, 0),
+            }
+            changed = [
+                name for name, (value, default) in step_arguments.items() if value != default
+            ]
+            if changed:
+                raise ValueError(
+                    f"{', '.join(changed)}: arguments of the UDAC step, which the given stepper "
+                    "replaces; configure the stepper itself and leave them at their defaults."
+                )
         self.stepper = stepper
         self._policy = policy
         self.device = torch.device(device)
