@@ -53,7 +53,10 @@ class LossStepper(OptimizerStateMixin, OptimizationStepper):
     (``SoftUpdate(loss, tau)`` every ``target_every`` steps). TorchRL's losses detach what each
     entry must not train (IQL's and TD3+BC's actor losses use detached critics, targets are
     computed without gradient), so one backward pass of the sum gives each group its own gradient,
-    exactly like the single ``backward`` of TorchRL's IQL, CQL and TD3+BC offline scripts.
+    exactly like the single ``backward`` of TorchRL's IQL and CQL offline scripts. TorchRL's
+    TD3+BC script differs: it steps the critics first and computes the actor loss afterwards,
+    with the updated critics; here the actor loss reads the critics as they were before this
+    step's update.
 
     The interface matches :class:`~torchrl_udac.trainers.UDACStepper` (``steps_done``,
     ``last_output``, ``state_dict()`` with ``"steps_done"`` and ``"optimizers"``), so

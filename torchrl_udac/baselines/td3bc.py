@@ -38,9 +38,12 @@ def make_td3bc(
     TorchRL's TD3+BC recipe: a deterministic ``tanh`` actor and twin Q networks, ReLU MLPs of
     ``num_layers`` x ``hidden``; ``alpha`` = 2.5; target policy smoothing noise 0.2 clipped at
     0.5; the critics step every gradient step, the actor and the target networks (soft update
-    0.005) every ``policy_delay`` = 2 steps; Adam 3e-4; squared-error critic loss. Actions are
-    learnt in ``[-1, 1]`` (where the noise settings of the paper are defined); the policy maps
-    them back, so on Risky PointMass (``[-0.1, 0.1]^2``) the noise is 0.02 clipped at 0.05.
+    0.005) every ``policy_delay`` = 2 steps; Adam 3e-4; squared-error critic loss. Unlike the
+    recipe, the actor loss is computed in the same forward as the critic loss, with the critics
+    before (not after) this step's update (see :class:`~torchrl_udac.baselines.LossStepper`).
+    Actions are learnt in ``[-1, 1]`` (where the noise settings of the paper are defined); the
+    policy maps them back, so on Risky PointMass (``[-0.1, 0.1]^2``) the noise is 0.02 clipped
+    at 0.05.
 
     Args:
         observation_dim: size of the observation.
