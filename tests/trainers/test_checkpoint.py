@@ -102,3 +102,16 @@ def test_mismatched_checkpoint_gives_a_clear_error(tmp_path):
     shorter = tiny_trainer(0)
     with pytest.raises(CheckpointError, match="beyond this run"):
         shorter.resume(path)
+
+
+def test_resume_reads_the_checkpoint_on_the_cpu_whatever_the_training_device(tmp_path):
+    """RNG and sampler states load only from CPU tensors (NumPy's from nothing else), so a
+    trainer on a GPU reads its checkpoint on the CPU; the loss and optimisers copy it over."""
+    path = tmp_path / "ckpt.pt"
+    tiny_trainer(2, seed=3, checkpoint_path=path).train()
+    resumed = tiny_trainer(4, seed=3, checkpoint_path=path)
+    resumed.device = torch.device("cuda")  # the loss stays here; only the reading is at stake
+    assert resumed.resume() == 2
+    state = load_checkpoint(path)["loss"]
+    for key, value in resumed.loss.state_dict().items():
+        assert torch.equal(value, state[key]), key

@@ -293,7 +293,9 @@ class OfflineTrainer:
         path = path if path is not None else self.checkpoint_path
         if path is None:
             raise ValueError("No checkpoint path: pass one or set checkpoint_path.")
-        payload = load_checkpoint(path, map_location=self.device)
+        # On the CPU: RNG and sampler states must be CPU tensors; the loss and the optimisers
+        # copy their entries onto their parameters' device.
+        payload = load_checkpoint(path, map_location="cpu")
         check_state_dict_matches(self.loss, payload["loss"], what=f"checkpoint {path}")
         if payload["step"] > self.total_steps:
             raise CheckpointError(
