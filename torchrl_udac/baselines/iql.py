@@ -34,10 +34,10 @@ def make_iql(
     """Implicit Q-Learning (Kostrikov et al., 2021, https://arxiv.org/abs/2110.06169).
 
     TorchRL's offline IQL recipe: a TanhNormal actor, twin Q networks and a state value network,
-    ReLU MLPs of ``num_layers`` x ``hidden``; expectile 0.7, temperature (inverse of the
-    advantage-weighting beta) 3.0, squared-error losses, Adam with learning rate 3e-4 for the
-    actor, the Q networks and the value network, one backward of the summed losses, soft target
-    update 0.005 every step. Actions are learnt in ``[-1, 1]``; the policy maps them back.
+    ReLU MLPs of ``num_layers`` x ``hidden``; expectile 0.7, temperature 3.0 (the paper's
+    inverse temperature beta: the actor weights are ``exp(beta * advantage)``), squared-error
+    losses, Adam with learning rate 3e-4 for the actor, the Q networks and the value network,
+    one backward of the summed losses, soft target update 0.005 every step. Actions are learnt in ``[-1, 1]``; the policy maps them back.
 
     Args:
         observation_dim: size of the observation.
@@ -49,7 +49,8 @@ def make_iql(
         hidden: width of the hidden layers. Defaults to 256.
         num_layers: hidden layers of every network. Defaults to 2.
         expectile: expectile of the value loss. Defaults to 0.7.
-        temperature: advantage temperature of the actor loss. Defaults to 3.0.
+        temperature: inverse temperature ``beta`` of the actor's weights
+            ``exp(beta * advantage)`` (TorchRL's name). Defaults to 3.0.
         gamma: discount. Defaults to 0.99.
         lr: Adam learning rate of every network. Defaults to 3e-4.
         tau: soft target update rate. Defaults to 0.005.
