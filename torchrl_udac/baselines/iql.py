@@ -37,7 +37,8 @@ def make_iql(
     ReLU MLPs of ``num_layers`` x ``hidden``; expectile 0.7, temperature 3.0 (the paper's
     inverse temperature beta: the actor weights are ``exp(beta * advantage)``), squared-error
     losses, Adam with learning rate 3e-4 for the actor, the Q networks and the value network,
-    one backward of the summed losses, soft target update 0.005 every step. Actions are learnt in ``[-1, 1]``; the policy maps them back.
+    one backward of the summed losses, soft target update 0.005 every step. Actions are learnt
+    in ``[-1, 1]``; the policy maps them back.
 
     Args:
         observation_dim: size of the observation.

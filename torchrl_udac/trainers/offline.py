@@ -14,6 +14,7 @@ and checkpoints hold what resuming needs (see :mod:`torchrl_udac.trainers.checkp
 
 from __future__ import annotations
 
+import inspect
 import os
 import random
 import time
@@ -208,16 +209,17 @@ class OfflineTrainer:
             )
         else:
             step_arguments = {
-                "critic_lr": (critic_lr, 1e-3),
-                "behavior_lr": (behavior_lr, 1e-3),
-                "actor_lr": (actor_lr, 1e-4),
-                "tau": (tau, 0.005),
-                "clip_grad_norm": (clip_grad_norm, None),
-                "classifier_pretrain_steps": (classifier_pretrain_steps, 0),
-                "actor_warmup_steps": (actor_warmup_steps, 0),
+                "critic_lr": critic_lr,
+                "behavior_lr": behavior_lr,
+                "actor_lr": actor_lr,
+                "tau": tau,
+                "clip_grad_norm": clip_grad_norm,
+                "classifier_pretrain_steps": classifier_pretrain_steps,
+                "actor_warmup_steps": actor_warmup_steps,
             }
+            defaults = inspect.signature(OfflineTrainer.__init__).parameters
             changed = [
-                name for name, (value, default) in step_arguments.items() if value != default
+                name for name, value in step_arguments.items() if value != defaults[name].default
             ]
             if changed:
                 raise ValueError(
