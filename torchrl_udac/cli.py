@@ -539,11 +539,21 @@ def _env_observations(result: Any, stats: Any) -> Any:
         >>> _env_observations(result, stats).observations[0].tolist()
         [[0.5, 3.0], [1.0, -1.0]]
     """
+    from tensordict import TensorDict
+
+    from torchrl_udac.data import denormalize_observations_
+
     if stats is None or result.observations is None:
         return result
-    loc = stats["loc"].detach().cpu().double().numpy()
-    scale = stats["scale"].detach().cpu().double().numpy()
-    raw = [path * scale + loc for path in result.observations]
+    stats = stats.cpu()
+    raw = [
+        denormalize_observations_(
+            TensorDict({"observation": torch.from_numpy(path.copy())}, [len(path)]),
+            stats,
+            keys=["observation"],
+        )["observation"].numpy()
+        for path in result.observations
+    ]
     return replace(result, observations=raw)
 
 
