@@ -196,27 +196,18 @@ class OfflineTrainer:
         self.loss = loss
         self.replay_buffer = replay_buffer
         self.total_steps = int(total_steps)
+        step_arguments = {
+            "critic_lr": critic_lr,
+            "behavior_lr": behavior_lr,
+            "actor_lr": actor_lr,
+            "tau": tau,
+            "clip_grad_norm": clip_grad_norm,
+            "classifier_pretrain_steps": classifier_pretrain_steps,
+            "actor_warmup_steps": actor_warmup_steps,
+        }
         if stepper is None:
-            stepper = UDACStepper(
-                loss,
-                critic_lr=critic_lr,
-                behavior_lr=behavior_lr,
-                actor_lr=actor_lr,
-                tau=tau,
-                clip_grad_norm=clip_grad_norm,
-                classifier_pretrain_steps=classifier_pretrain_steps,
-                actor_warmup_steps=actor_warmup_steps,
-            )
+            stepper = UDACStepper(loss, **step_arguments)
         else:
-            step_arguments = {
-                "critic_lr": critic_lr,
-                "behavior_lr": behavior_lr,
-                "actor_lr": actor_lr,
-                "tau": tau,
-                "clip_grad_norm": clip_grad_norm,
-                "classifier_pretrain_steps": classifier_pretrain_steps,
-                "actor_warmup_steps": actor_warmup_steps,
-            }
             defaults = inspect.signature(OfflineTrainer.__init__).parameters
             changed = [
                 name for name, value in step_arguments.items() if value != defaults[name].default
