@@ -2,11 +2,17 @@
 
 import os
 import stat
+import sys
 
 import pytest
 import torch
 
-from torchrl_udac._atomic import atomic_torch_save, atomic_write_text, temporary_beside
+from torchrl_udac._atomic import (
+    atomic_torch_save,
+    atomic_write_text,
+    exchange_paths,
+    temporary_beside,
+)
 
 
 @pytest.fixture
@@ -49,3 +55,25 @@ def test_missing_folder_is_an_error_unless_asked_to_create_it(tmp_path):
         atomic_write_text(tmp_path / "missing" / "a.txt", "x")
     assert not (tmp_path / "missing").exists()
     assert atomic_write_text(tmp_path / "made" / "a.txt", "x", parents=True).read_text() == "x"
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="renameat2 is Linux's")
+def test_exchange_swaps_two_folders_and_names_both_when_it_cannot(tmp_path):
+    first, second = tmp_path / "first", tmp_path / "second"
+    (first / "old").mkdir(parents=True)
+    (second / "new").mkdir(parents=True)
+    (second / "new" / "data.txt").write_text("new")
+    assert exchange_paths(first, second)
+    assert [p.name for p in first.iterdir()] == ["new"]
+    assert (first / "new" / "data.txt").read_text() == "new"
+    assert [p.name for p in second.iterdir()] == ["old"]
+    with pytest.raises(FileNotFoundError, match="cannot exchange .*first and .*missing"):
+        exchange_paths(first, tmp_path / "missing")
+    assert (first / "new").is_dir()  # a failed exchange changes nothing
+
+
+def test_exchange_is_declined_off_linux(tmp_path, monkeypatch):
+    (tmp_path / "a").mkdir()
+    (tmp_path / "b").mkdir()
+    monkeypatch.setattr(sys, "platform", "darwin")
+    assert exchange_paths(tmp_path / "a", tmp_path / "b") is False

@@ -3,12 +3,17 @@
 A reader (or a crash) never sees a half-written file: the target holds either its previous
 contents or the new ones. The new file gets the mode an ordinary ``open(path, "w")`` would
 give it (``0o666`` less the umask), not the private mode of :func:`tempfile.mkstemp`.
+Folders cannot be renamed over a non-empty one; :func:`exchange_paths` swaps two in one step
+where the system can.
 """
 
 from __future__ import annotations
 
 import contextlib
+import ctypes
+import errno
 import os
+import sys
 import tempfile
 from collections.abc import Iterator
 from pathlib import Path
@@ -16,7 +21,18 @@ from typing import Any
 
 import torch
 
-__all__ = ["atomic_save_figure", "atomic_torch_save", "atomic_write_text", "temporary_beside"]
+__all__ = [
+    "atomic_save_figure",
+    "atomic_torch_save",
+    "atomic_write_text",
+    "exchange_paths",
+    "temporary_beside",
+]
+
+_AT_FDCWD = -100
+_RENAME_EXCHANGE = 2
+#: The errors by which ``renameat2`` says the system or filesystem cannot exchange.
+_NO_EXCHANGE = {errno.ENOSYS, errno.EINVAL, errno.ENOTSUP, errno.EOPNOTSUPP}
 
 
 def _current_umask() -> int:
@@ -80,3 +96,31 @@ def atomic_save_figure(figure: Any, path: str | os.PathLike, **savefig_kwargs: A
     with temporary_beside(path, ".png") as temporary:
         figure.savefig(temporary, format="png", **savefig_kwargs)
     return Path(path)
+
+
+def exchange_paths(first: str | os.PathLike, second: str | os.PathLike) -> bool:
+    """Swaps two existing paths (files or folders) in one atomic step.
+
+    After it, ``first`` holds what ``second`` held and the other way round; no moment exists
+    at which either name is missing. It uses Linux's ``renameat2`` with ``RENAME_EXCHANGE``
+    and returns ``False``, changing nothing, where the system or the filesystem has no such
+    exchange (the caller then needs another way); other failures raise :class:`OSError`.
+    """
+    if not sys.platform.startswith("linux"):
+        return False
+    try:
+        renameat2 = ctypes.CDLL(None, use_errno=True).renameat2
+    except AttributeError:  # a C library older than glibc 2.28
+        return False
+    renameat2.argtypes = [ctypes.c_int, ctypes.c_char_p, ctypes.c_int, ctypes.c_char_p]
+    renameat2.restype = ctypes.c_int
+    source, target = os.fsencode(first), os.fsencode(second)
+    if renameat2(_AT_FDCWD, source, _AT_FDCWD, target, _RENAME_EXCHANGE) == 0:
+        return True
+    code = ctypes.get_errno()
+    if code in _NO_EXCHANGE:
+        return False
+    raise OSError(
+        code,
+        f"cannot exchange {os.fsdecode(source)} and {os.fsdecode(target)}: {os.strerror(code)}",
+    )

@@ -2,12 +2,16 @@
 
 from __future__ import annotations
 
+import os
+from pathlib import Path
+
 import minari
 import numpy as np
 import pytest
 from minari.dataset._storages import hdf5_storage
 from tiny_episodes import make_episodes
 
+from torchrl_udac.data import writer
 from torchrl_udac.data.minari import minari_to_tensordict
 from torchrl_udac.data.store import dataset_exists
 
@@ -80,5 +84,42 @@ def test_failed_write_midway_keeps_the_old_dataset(write_tiny, root, monkeypatch
 def test_force_replaces_a_complete_dataset(write_tiny, root):
     dataset_id = write_tiny()
     write_tiny(episodes=make_episodes(lengths=(2,), ends=("truncated",)), force=True)
+    assert minari.load_dataset(dataset_id).total_steps == 2
+    assert not [p for p in root.iterdir() if p.name.startswith(".")]
+
+
+def test_force_swaps_the_datasets_in_one_step_where_it_can(write_tiny, root, monkeypatch):
+    """No rename moves the old dataset aside: it is never missing from its id."""
+    dataset_id = write_tiny()
+    exchanged, exchange_paths = [], writer.exchange_paths
+
+    def exchange(first, second):
+        exchanged.append((first, second))
+        return exchange_paths(first, second)
+
+    def no_rename(source, target):
+        raise AssertionError(f"renamed {source} to {target}")
+
+    monkeypatch.setattr(writer, "exchange_paths", exchange)
+    monkeypatch.setattr(writer.os, "rename", no_rename)
+    write_tiny(episodes=make_episodes(lengths=(2,), ends=("truncated",)), force=True)
+    assert len(exchanged) == 1 and exchanged[0][1] == root / dataset_id
+    assert minari.load_dataset(dataset_id).total_steps == 2
+    assert not [p for p in root.iterdir() if p.name.startswith(".")]
+
+
+def test_force_without_an_exchange_renames_the_old_dataset_aside(write_tiny, root, monkeypatch):
+    dataset_id = write_tiny()
+    renames = []
+    rename = os.rename
+
+    def logged_rename(source, target):
+        renames.append(Path(target).name)
+        rename(source, target)
+
+    monkeypatch.setattr(writer, "exchange_paths", lambda first, second: False)
+    monkeypatch.setattr(writer.os, "rename", logged_rename)
+    write_tiny(episodes=make_episodes(lengths=(2,), ends=("truncated",)), force=True)
+    assert renames[0].startswith(".replaced-") and renames[1] == Path(dataset_id).name
     assert minari.load_dataset(dataset_id).total_steps == 2
     assert not [p for p in root.iterdir() if p.name.startswith(".")]

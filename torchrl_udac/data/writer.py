@@ -3,7 +3,10 @@
 The dataset is built with :func:`minari.create_dataset_from_buffers` (which, unlike Minari's
 ``DataCollector``, does not need jax) inside a hidden staging folder of the datasets root, then
 moved into place with a rename once it is complete and re-read. A write that fails midway
-leaves the previous dataset with the same id untouched.
+leaves the previous dataset with the same id untouched. A replaced dataset (``force``) is
+swapped with the new one in one atomic step where the system can (Linux's ``renameat2``);
+elsewhere it is renamed aside first, so a crash between the two renames leaves it in a hidden
+``.replaced-*`` folder of the datasets root rather than under its id.
 """
 
 from __future__ import annotations
@@ -26,7 +29,7 @@ import numpy as np
 from minari.data_collector.episode_buffer import EpisodeBuffer
 from minari.dataset.minari_storage import MinariStorage
 
-from torchrl_udac._atomic import atomic_write_text
+from torchrl_udac._atomic import atomic_write_text, exchange_paths
 from torchrl_udac.data.episodes import Episode, episode_returns
 from torchrl_udac.data.provenance import build_environment, episodes_digest
 from torchrl_udac.data.store import dataset_exists, dataset_path, datasets_root
@@ -267,16 +270,18 @@ def write_minari_dataset(
             )
         final.parent.mkdir(parents=True, exist_ok=True)
         _ensure_namespaces(dataset_id, staging, root_path)
-        if final.exists():
-            backup = root_path / f".replaced-{uuid.uuid4().hex}"
-            os.rename(final, backup)
-        try:
-            os.rename(built, final)
-        except BaseException:
-            if backup is not None:
-                os.rename(backup, final)
-                backup = None
-            raise
+        # An exchange leaves the old dataset in the staging folder, removed below.
+        if not (final.exists() and exchange_paths(built, final)):
+            if final.exists():  # no atomic exchange here: the old one moves aside first
+                backup = root_path / f".replaced-{uuid.uuid4().hex}"
+                os.rename(final, backup)
+            try:
+                os.rename(built, final)
+            except BaseException:
+                if backup is not None:
+                    os.rename(backup, final)
+                    backup = None
+                raise
     finally:
         shutil.rmtree(staging, ignore_errors=True)
         if backup is not None:
