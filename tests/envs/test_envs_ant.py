@@ -164,3 +164,9 @@ def test_bad_actions_raise():
 @pytest.mark.filterwarnings("ignore:.*(symmetric and normalized|infinity).*")
 def test_passes_the_gymnasium_env_checker():
     check_env(RiskyAntEnv(), skip_render_check=True)
+
+
+@pytest.mark.parametrize("name", ["risk_penalty", "risk_radius", "goal_radius"])
+def test_negative_magnitudes_raise(name):
+    with pytest.raises(ValueError, match=f"{name} must be a non-negative number"):
+        RiskyAntEnv(**{name: -1.0})

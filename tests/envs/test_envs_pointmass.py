@@ -166,3 +166,17 @@ def test_bad_inputs_raise_clear_errors():
 
 def test_passes_the_gymnasium_env_checker():
     check_env(RiskyPointMassEnv(), skip_render_check=True)
+
+
+@pytest.mark.parametrize("name", ["risk_penalty", "risk_radius", "goal_radius"])
+@pytest.mark.parametrize("value", [-1.0, math.nan])
+def test_negative_or_nan_magnitudes_raise(name, value):
+    # A negative penalty would silently turn the risky disc into a bonus region, a negative goal
+    # radius would silently make the goal unreachable.
+    with pytest.raises(ValueError, match=f"{name} must be a non-negative number"):
+        RiskyPointMassEnv(**{name: value})
+
+
+def test_inside_disc_rejects_a_nan_radius():
+    with pytest.raises(ValueError, match="radius must be non-negative"):
+        inside_disc((0.5, 0.5), (0.5, 0.5), math.nan)

@@ -12,6 +12,16 @@ from collections.abc import Sequence
 import numpy as np
 
 
+def _check_non_negative(**values: float) -> None:
+    """Raises a clear error for the first value that is negative or not a number."""
+    for name, value in values.items():
+        if not float(value) >= 0.0:
+            raise ValueError(
+                f"{name} must be a non-negative number, got {value}; penalties are magnitudes "
+                f"(subtracted from the reward) and radii are distances."
+            )
+
+
 def inside_disc(
     position: Sequence[float] | np.ndarray,
     centre: Sequence[float] | np.ndarray,
@@ -33,7 +43,7 @@ def inside_disc(
         >>> inside_disc((0.5, 0.81), (0.5, 0.5), 0.3)
         False
     """
-    if radius < 0:
+    if not radius >= 0:
         raise ValueError(f"radius must be non-negative, got {radius}.")
     offset = np.asarray(position, dtype=np.float64)[:2] - np.asarray(centre, dtype=np.float64)
     return bool(np.dot(offset, offset) <= float(radius) ** 2)
