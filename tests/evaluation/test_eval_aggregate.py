@@ -136,3 +136,12 @@ def test_bad_input():
         results_table(ROWS, ["mean"], paper={"UDAC": {"mean": (1.0, 2.0, 3.0)}})
     with pytest.raises(ValueError, match="decimals"):
         format_mean_std(1.0, 1.0, decimals=-1)
+
+
+@pytest.mark.parametrize("decimals", [-1, {"mean": -1}, 1.5])
+def test_bad_decimals_give_a_clear_error_also_for_single_seed_cells(decimals):
+    # A one-seed cell is formatted without its std; the check must not depend on that path.
+    with pytest.raises(ValueError, match="decimals must be a non-negative integer"):
+        results_table({"UDAC": [{"mean": 1.0}]}, ["mean"], decimals=decimals)
+    with pytest.raises(ValueError, match="decimals must be a non-negative integer"):
+        format_metric(mean_std([1.0]), decimals=-1)

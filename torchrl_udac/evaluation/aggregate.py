@@ -100,6 +100,8 @@ def aggregate_metrics(runs: Sequence[Mapping[str, float]]) -> dict[str, MeanStd]
 
 
 def _format_number(value: float, decimals: int) -> str:
+    if isinstance(decimals, bool) or not isinstance(decimals, (int, np.integer)) or decimals < 0:
+        raise ValueError(f"decimals must be a non-negative integer, got {decimals!r}.")
     text = f"{value:.{decimals}f}"
     return text[1:] if text.startswith("-") and float(text) == 0.0 else text
 
@@ -111,8 +113,6 @@ def format_mean_std(mean: float, std: float, decimals: int = 1) -> str:
         >>> format_mean_std(-5.8123, 1.2, 1), format_mean_std(-0.01, 0.0, 1), format_mean_std(276.4, 29.2, 0)
         ('-5.8 (1.2)', '0.0 (0.0)', '276 (29)')
     """
-    if decimals < 0:
-        raise ValueError(f"decimals must be non-negative, got {decimals}.")
     return f"{_format_number(mean, decimals)} ({_format_number(std, decimals)})"
 
 
