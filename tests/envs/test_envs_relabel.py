@@ -218,3 +218,15 @@ def test_transform_and_relabelling_agree_on_hopper_terminations():
     for key in ("risky", "penalty", "terminated", "done", "reward"):
         assert torch.equal(out["next", key], live["next", key]), key
     assert bool(live["next", "done"][-1])
+
+
+def test_pitch_termination_without_a_done_entry_keeps_the_time_outs():
+    obs = torch.zeros(4, 11)
+    obs[:, 0] = 1.2
+    obs[:, 1] = torch.tensor([0.0, 0.3, 0.0, 0.0])  # a pitch termination at 1
+    data = _dataset(obs, torch.tensor([0, 0, 0, 1])).exclude(("next", "done"))
+    data["next", "truncated"][2] = True  # episode 0 timed out at 2
+    out = relabel_rewards(data, "Hopper-v5", "paper", seed=0)
+    assert out["next", "done"].squeeze(-1).tolist() == [False, True, True, False]
+    assert out["next", "terminated"].squeeze(-1).tolist() == [False, True, False, False]
+    assert out["episode"].tolist() == [0, 0, 1, 2]

@@ -84,7 +84,8 @@ def relabel_rewards(
     Args:
         td: transitions with at least ``("next", "observation")`` ``[*B, obs_dim]`` and
             ``("next", "reward")`` ``[*B, 1]``; ``("next", "terminated")``, ``("next", "done")``
-            and ``"episode"`` ``[B]`` are used when present. It is not modified.
+            (without it, ``terminated | truncated``) and ``"episode"`` ``[B]`` are used when
+            present. It is not modified.
         env_name: environment or dataset name (``"HalfCheetah-v5"``, ``"hopper-medium-v2"``, ...).
         preset: ``"paper"``, ``"oraac"`` or a :class:`RewardRule`.
 
@@ -153,7 +154,11 @@ def relabel_rewards(
     terminated = td.get(("next", "terminated"), None)
     terminated = torch.zeros_like(ends) if terminated is None else terminated.to(torch.bool)
     done = td.get(("next", "done"), None)
-    done = terminated if done is None else done.to(torch.bool)
+    if done is None:  # an episode also ends at a time-out
+        truncated = td.get(("next", "truncated"), None)
+        done = terminated if truncated is None else terminated | truncated.to(torch.bool)
+    else:
+        done = done.to(torch.bool)
     out.set(TERMINATED_ORIGINAL_KEY, terminated)
     out.set(("next", "terminated"), terminated | ends.reshape(terminated.shape))
     new_done = done | ends.reshape(done.shape)
