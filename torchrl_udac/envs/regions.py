@@ -12,7 +12,7 @@ from collections.abc import Sequence
 import numpy as np
 
 
-def _check_non_negative(**values: float) -> None:
+def check_non_negative(**values: float) -> None:
     """Raises a clear error for the first value that is negative or not a number."""
     for name, value in values.items():
         if not float(value) >= 0.0:

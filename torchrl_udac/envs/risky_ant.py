@@ -33,7 +33,7 @@ from gymnasium import utils
 from gymnasium.envs.mujoco.mujoco_env import MujocoEnv, expand_model_path
 from gymnasium.spaces import Box
 
-from torchrl_udac.envs.regions import _check_non_negative, inside_disc, sample_outside_disc
+from torchrl_udac.envs.regions import check_non_negative, inside_disc, sample_outside_disc
 
 TIMESTEP = 0.02
 FRAME_SKIP = 5
@@ -185,7 +185,7 @@ class RiskyAntEnv(MujocoEnv, utils.EzPickle):
             raise ValueError(f"risk_probability must lie in [0, 1], got {risk_probability}.")
         if frame_skip < 1:
             raise ValueError(f"frame_skip must be at least 1, got {frame_skip}.")
-        _check_non_negative(
+        check_non_negative(
             goal_radius=goal_radius, risk_radius=risk_radius, risk_penalty=risk_penalty
         )
         utils.EzPickle.__init__(

@@ -26,7 +26,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from torchrl_udac.envs.regions import _check_non_negative, inside_disc, sample_outside_disc
+from torchrl_udac.envs.regions import check_non_negative, inside_disc, sample_outside_disc
 
 GOAL = (0.1, 0.1)
 GOAL_RADIUS = 0.05
@@ -104,7 +104,7 @@ class RiskyPointMassEnv(gym.Env):
             raise ValueError(f"risk_probability must lie in [0, 1], got {risk_probability}.")
         if max_action <= 0:
             raise ValueError(f"max_action must be positive, got {max_action}.")
-        _check_non_negative(
+        check_non_negative(
             goal_radius=goal_radius, risk_radius=risk_radius, risk_penalty=risk_penalty
         )
         if not 0.0 <= start_low < start_high <= 1.0:
