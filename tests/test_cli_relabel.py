@@ -11,10 +11,10 @@ import torch
 import torchrl_udac.trainers as trainers
 from tests.test_cli import TINY
 from tests.tiny_mujoco import CHEETAH_DATASET, CHEETAH_ID, write_cheetah_dataset
-from torchrl_udac.cli import _dataset_level, main
+from torchrl_udac.cli import main
 from torchrl_udac.data import STEPS_KEY, load_minari_buffer, n_step_transitions_, top_return_label
 from torchrl_udac.data.relabel_buffer import relabel_buffer
-from torchrl_udac.envs import relabel_rewards
+from torchrl_udac.envs import relabel_rewards, reward_level
 
 
 @pytest.fixture(scope="module")
@@ -50,6 +50,16 @@ def test_relabel_buffer_relabels_then_labels_scales_and_normalises(cheetah_root)
     assert rb.sample()["next", "penalty"].shape == (8, 1)
 
 
+def test_relabel_buffer_reads_the_level_from_the_dataset_id_unless_given(cheetah_root):
+    default = relabel_buffer(_raw(cheetah_root), CHEETAH_ID, "paper", seed=3)
+    assert default.metadata["reward_level"] == reward_level(CHEETAH_DATASET) == "medium"
+    expert = relabel_buffer(_raw(cheetah_root), CHEETAH_ID, "paper", seed=3, level="expert")
+    assert expert.metadata["reward_level"] == "expert"
+    fast = relabel_rewards(_raw(cheetah_root).data, CHEETAH_ID, "paper", seed=3, level="expert")
+    assert torch.equal(expert.data["next", "risky"], fast["next", "risky"])
+    assert int(fast["next", "risky"].sum()) < int(default.data["next", "risky"].sum())
+
+
 def test_relabel_buffer_refuses_prepared_data(cheetah_root):
     scaled = load_minari_buffer(CHEETAH_DATASET, root=cheetah_root, reward_scale=2.0)
     with pytest.raises(ValueError, match="raw dataset"):
@@ -67,13 +77,6 @@ def test_relabel_buffer_sums_the_relabelled_rewards_over_n_steps(cheetah_root):
     rb = relabel_buffer(_raw(cheetah_root), CHEETAH_ID, "paper", seed=3, n_steps=3, gamma=0.9)
     torch.testing.assert_close(rb.data["next", "reward"], expected["next", "reward"])
     assert torch.equal(rb.data[STEPS_KEY], expected[STEPS_KEY])
-
-
-def test_dataset_level():
-    assert _dataset_level("halfcheetah-expert") == "expert"
-    assert _dataset_level("halfcheetah-medium-expert-v2") == "medium"
-    assert _dataset_level("hopper-medium-replay-v2") == "mixed"
-    assert _dataset_level("mujoco/walker2d/medium-v0") == "medium"
 
 
 def test_train_relabels_the_training_data_with_the_dataset_seed(

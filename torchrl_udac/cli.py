@@ -436,23 +436,6 @@ def _write_csv(path: Path, records: Sequence[dict[str, Any]]) -> None:
     atomic_write_text(path, buffer.getvalue(), parents=True)
 
 
-def _dataset_level(name: str) -> str:
-    """The stochastic-reward level of a dataset or recipe name (``expert``, ``mixed``, ``medium``).
-
-    Examples:
-        >>> _dataset_level("halfcheetah-expert"), _dataset_level("mujoco/hopper/simple-v0")
-        ('expert', 'medium')
-        >>> _dataset_level("torchrl_udac/walker2d/mixed-seed0-v0")
-        'mixed'
-    """
-    name = name.lower()
-    if "expert" in name and "medium-expert" not in name:
-        return "expert"
-    if "mixed" in name or "replay" in name:
-        return "mixed"
-    return "medium"
-
-
 def _make_eval_env(
     env_id: str,
     reward_preset: str | None,
@@ -688,8 +671,10 @@ def _train_validated(config: TrainConfig) -> dict[str, Any]:
         budget=config.dataset_budget,
         root=config.datasets_root,
     )
+    from torchrl_udac.envs import reward_level
+
     env_id = config.env_id or _recipe_env(config.recipe)
-    level = _dataset_level(config.dataset_id or config.recipe)
+    level = reward_level(config.dataset_id or config.recipe)
     prepare = {
         "normalize_observations": config.normalize_observations,
         "reward_scale": config.reward_scale,

@@ -23,6 +23,7 @@ from torchrl_udac.envs import (
     get_reward_rule,
     make_env,
     penalty_generator,
+    reward_level,
 )
 
 
@@ -94,6 +95,21 @@ def test_names_are_recognised_and_bad_names_raise():
         dataclasses.replace(get_reward_rule("Hopper-v5", "paper"), probability=2.0)
     with pytest.raises(ValueError, match="signal_index"):
         dataclasses.replace(get_reward_rule("Hopper-v5", "paper"), signal_index=11)
+
+
+def test_the_level_is_read_from_a_dataset_name_unless_given():
+    assert reward_level("halfcheetah-expert") == "expert"
+    assert reward_level("halfcheetah-medium-expert-v2") == "medium"
+    assert reward_level("hopper-medium-replay-v2") == "mixed"
+    assert reward_level("mujoco/walker2d/medium-v0") == "medium"
+    assert reward_level("HalfCheetah-v5") == "medium"
+    assert reward_level("halfcheetah-expert-v2", "medium") == "medium"  # given wins
+    # The threshold follows the name: the expert data's fast running is not penalised.
+    assert get_reward_rule("halfcheetah-expert-v2", "paper").risky_high == 10.0
+    assert get_reward_rule("mujoco/halfcheetah/expert-v0", "oraac").penalty == 60.0
+    assert get_reward_rule("halfcheetah-medium-v2", "paper").risky_high == 4.0
+    with pytest.raises(ValueError, match="Unknown dataset level 'novice'"):
+        reward_level("halfcheetah-expert-v2", "novice")
 
 
 # ------------------------------------------------------------------ rules at hand-picked states

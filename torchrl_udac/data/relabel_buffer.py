@@ -17,7 +17,7 @@ from torchrl.data.replay_buffers.writers import ImmutableDatasetWriter
 from torchrl_udac.data.labels import GUIDANCE_LABEL_KEY
 from torchrl_udac.data.minari import DatasetReplayBuffer, LabelFn, prepare_transitions_
 from torchrl_udac.data.multistep import STEPS_KEY
-from torchrl_udac.envs import RewardRule, relabel_rewards
+from torchrl_udac.envs import RewardRule, relabel_rewards, reward_level
 
 __all__ = ["relabel_buffer"]
 
@@ -28,7 +28,7 @@ def relabel_buffer(
     preset: str | RewardRule,
     *,
     seed: int,
-    level: str = "medium",
+    level: str | None = None,
     label_fn: LabelFn | None = None,
     reward_scale: float = 1.0,
     normalize_observations: bool = False,
@@ -47,7 +47,9 @@ def relabel_buffer(
 
     Keyword Args:
         seed: seed of the penalty draws (one uniform per transition, in storage order).
-        level: dataset level of the preset (``"medium"``, ``"mixed"``, ``"expert"``).
+        level: dataset level of the preset (``"medium"``, ``"mixed"``, ``"expert"``); ``None``
+            reads it from the buffer's dataset id, or from ``env_name`` where it has none
+            (:func:`~torchrl_udac.envs.reward_level`).
         label_fn, reward_scale, normalize_observations, n_steps, gamma: as in
             :func:`~torchrl_udac.data.load_minari_buffer`, applied after the relabelling.
 
@@ -90,6 +92,7 @@ def relabel_buffer(
             "reward_scale=1, without normalize_observations and n_steps, and pass those options to "
             "relabel_buffer instead (the relabelling reads raw observations and rewards)."
         )
+    level = reward_level(buffer.dataset_id or env_name, level)
     relabelled = relabel_rewards(td, env_name, preset, seed=seed, level=level)
     stats = prepare_transitions_(
         relabelled,

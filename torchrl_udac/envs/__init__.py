@@ -33,6 +33,7 @@ from torchrl_udac.envs.stochastic_rewards import (
     get_reward_rule,
     penalty_generator,
     resolve_reward_rule,
+    reward_level,
 )
 from torchrl_udac.envs.tasks import NAVIGATION_TASKS
 
@@ -68,6 +69,7 @@ __all__ = [
     "pointmass_reward",
     "relabel_rewards",
     "resolve_reward_rule",
+    "reward_level",
     "risky_ant_xml",
     "sample_outside_disc",
     "split_episode_ids",

@@ -87,7 +87,7 @@ def make_env(
     *,
     seed: int | None = None,
     reward_preset: str | RewardRule | None = None,
-    level: str = "medium",
+    level: str | None = None,
     device: str | torch.device = "cpu",
     max_episode_steps: int | None = None,
 ) -> EnvBase:
@@ -102,7 +102,9 @@ def make_env(
             and the penalty draws of the stochastic-reward transform).
         reward_preset: ``"paper"``, ``"oraac"`` or a :class:`RewardRule`, for HalfCheetah, Hopper
             and Walker2d ids only.
-        level: dataset level for the presets (HalfCheetah's velocity threshold depends on it).
+        level: dataset level for the presets (HalfCheetah's velocity threshold depends on it);
+            ``None`` reads it from ``env_id`` (:func:`~torchrl_udac.envs.reward_level`), which
+            for an environment id is ``"medium"``.
         device: device of the TorchRL environment.
         max_episode_steps: overrides the horizon (otherwise the registered horizon, or the
             preset's benchmark horizon).

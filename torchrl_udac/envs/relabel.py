@@ -76,7 +76,7 @@ def relabel_rewards(
     preset: str | RewardRule,
     *,
     seed: int,
-    level: str = "medium",
+    level: str | None = None,
     split_episodes: bool = True,
 ) -> TensorDictBase:
     """Relabels a dataset's rewards once with a stochastic-reward rule.
@@ -92,7 +92,8 @@ def relabel_rewards(
     Keyword Args:
         seed: seed of the penalty draws (one uniform per transition, in storage order).
         level: dataset level for the presets (``"medium"``, ``"medium-replay"``/``"mixed"``,
-            ``"expert"``).
+            ``"expert"``); ``None`` reads it from ``env_name``
+            (:func:`~torchrl_udac.envs.reward_level`).
         split_episodes: for rules with a pitch termination, split ``"episode"`` after each new
             termination (see the module docstring).
 

@@ -87,7 +87,23 @@ def env_family(env_name: str) -> str:
     )
 
 
-def _check_level(level: str) -> str:
+def reward_level(name: str, level: str | None = None) -> str:
+    """The checked dataset level of the presets; ``None`` reads it from a dataset or recipe name.
+
+    From the name: ``"expert"`` when it says so (but not ``medium-expert``), ``"mixed"`` for a
+    mixed or medium-replay dataset, ``"medium"`` otherwise (an environment id included).
+
+    Examples:
+        >>> reward_level("halfcheetah-expert-v2"), reward_level("mujoco/hopper/simple-v0")
+        ('expert', 'medium')
+        >>> reward_level("torchrl_udac/walker2d/mixed-seed0-v0"), reward_level("x", "Expert")
+        ('mixed', 'expert')
+    """
+    if level is None:
+        name = str(name).lower()
+        if "expert" in name and "medium-expert" not in name:
+            return "expert"
+        return "mixed" if "mixed" in name or "replay" in name else "medium"
     level = str(level).lower()
     if level not in LEVELS:
         raise ValueError(f"Unknown dataset level {level!r}; choose one of {LEVELS}.")
@@ -170,14 +186,16 @@ class RewardRule:
         )
 
 
-def get_reward_rule(env_name: str, preset: str, level: str = "medium") -> RewardRule:
+def get_reward_rule(env_name: str, preset: str, level: str | None = None) -> RewardRule:
     """The preset stochastic-reward rule of an environment.
 
     Args:
         env_name: environment or dataset name (``"HalfCheetah-v5"``, ``"hopper-medium-v2"``, ...).
         preset: ``"paper"`` or ``"oraac"``.
         level: dataset level, ``"medium"``, ``"medium-replay"``/``"mixed"`` or ``"expert"``; only
-            HalfCheetah's velocity threshold (and O-RAAC's penalty) depends on it.
+            HalfCheetah's velocity threshold (and O-RAAC's penalty) depends on it. ``None``
+            (default) reads it from ``env_name`` (:func:`reward_level`), so an environment id
+            gets ``"medium"`` and ``"halfcheetah-expert-v2"`` gets ``"expert"``.
 
     Returns:
         The :class:`RewardRule`. Change a field with ``dataclasses.replace(rule, ...)``.
@@ -190,7 +208,7 @@ def get_reward_rule(env_name: str, preset: str, level: str = "medium") -> Reward
         0.2
     """
     family = env_family(env_name)
-    level = _check_level(level)
+    level = reward_level(env_name, level)
     preset = str(preset).lower()
     if preset not in PRESETS:
         raise ValueError(f"Unknown reward preset {preset!r}; choose one of {PRESETS}.")
@@ -234,7 +252,7 @@ def get_reward_rule(env_name: str, preset: str, level: str = "medium") -> Reward
 
 
 def resolve_reward_rule(
-    env_name: str, preset: str | RewardRule, level: str = "medium"
+    env_name: str, preset: str | RewardRule, level: str | None = None
 ) -> RewardRule:
     """A preset name or a :class:`RewardRule` → the rule, checked against ``env_name``.
 
@@ -242,7 +260,7 @@ def resolve_reward_rule(
         env_name: environment or dataset name.
         preset: ``"paper"``, ``"oraac"`` or a :class:`RewardRule` (returned as is after checking
             that it was built for the environment's family).
-        level: dataset level for the presets.
+        level: dataset level for the presets (``None``: read from ``env_name``).
 
     Examples:
         >>> resolve_reward_rule("hopper-expert-v2", "oraac").risky_low
