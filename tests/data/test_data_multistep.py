@@ -7,6 +7,8 @@ import torch
 from tensordict import TensorDict
 
 from torchrl_udac.data import STEPS_KEY, load_minari_buffer, n_step_transitions_
+from torchrl_udac.data.labels import top_return_label
+from torchrl_udac.data.minari import prepare_transitions_
 
 
 def _column(values, dtype=torch.float32):
@@ -107,3 +109,21 @@ def test_out_of_order_error_names_the_dataset_episode_id():
     swapped = td[torch.tensor([0, 2, 1, 3, 4])]  # the first episode's steps 1 and 2 swapped
     with pytest.raises(ValueError, match=r"Transition 0's .* \(id 5\)"):
         n_step_transitions_(swapped, 2, 0.9)
+
+
+@pytest.mark.parametrize("n_steps, gamma", [(0, 0.9), (2, 1.5)])
+def test_bad_multistep_arguments_leave_the_data_untouched(n_steps, gamma):
+    # The checks run before labels, scaling and normalisation change the data in place: a
+    # buffer sharing these tensors (relabel_buffer) must not be left half-transformed.
+    td = _two_episodes().exclude("guidance_label")
+    before = td.clone()
+    with pytest.raises(ValueError, match=r"at least 1|\[0, 1\]"):
+        prepare_transitions_(
+            td,
+            label_fn=top_return_label,
+            reward_scale=2.0,
+            normalize_observations=True,
+            n_steps=n_steps,
+            gamma=gamma,
+        )
+    assert (td == before).all() and "guidance_label" not in td.keys()

@@ -30,7 +30,7 @@ from torchrl.data.replay_buffers.samplers import RandomSampler, Sampler
 from torchrl.data.replay_buffers.writers import ImmutableDatasetWriter
 
 from torchrl_udac.data.labels import GUIDANCE_LABEL_KEY
-from torchrl_udac.data.multistep import n_step_transitions_
+from torchrl_udac.data.multistep import check_n_step_arguments, n_step_transitions_
 from torchrl_udac.data.normalization import (
     normalize_observations_,
     observation_norm_transform,
@@ -295,6 +295,8 @@ def prepare_transitions_(
     """
     if reward_scale <= 0 or not np.isfinite(reward_scale):
         raise ValueError(f"reward_scale must be a positive finite number, got {reward_scale}.")
+    if n_steps != 1:  # before anything is modified, so that bad arguments leave td as it was
+        check_n_step_arguments(td, n_steps, gamma)
     if label_fn is not None:
         labels = torch.as_tensor(label_fn(td))
         if labels.shape != (td.shape[0],) or labels.is_floating_point():

@@ -15,11 +15,28 @@ from tensordict import TensorDictBase
 
 from torchrl_udac.data.labels import episode_segments
 
-__all__ = ["STEPS_KEY", "n_step_transitions_"]
+__all__ = ["STEPS_KEY", "check_n_step_arguments", "n_step_transitions_"]
 
 #: Where :func:`n_step_transitions_` stores ``m``, the steps from ``observation`` to
 #: ``("next", "observation")`` (int64, ``[N, 1]``).
 STEPS_KEY = "steps_to_next_obs"
+
+
+def check_n_step_arguments(td: TensorDictBase, n_steps: int, gamma: float) -> None:
+    """Raise the errors of :func:`n_step_transitions_` for bad arguments, touching nothing.
+
+    Callers that change ``td`` in place before making multi-step transitions check first, so
+    that a bad ``n_steps`` or ``gamma`` leaves the data as it was.
+    """
+    if isinstance(n_steps, bool) or int(n_steps) != n_steps or n_steps < 1:
+        raise ValueError(f"n_steps must be an integer of at least 1, got {n_steps!r}.")
+    if not 0.0 <= gamma <= 1.0:
+        raise ValueError(f"gamma must lie in [0, 1], got {gamma}.")
+    if STEPS_KEY in td.keys():
+        raise ValueError(
+            f"The transitions already hold {STEPS_KEY!r}: they are multi-step already. Load "
+            "the dataset again instead of applying the transform twice."
+        )
 
 
 def n_step_transitions_(td: TensorDictBase, n_steps: int, gamma: float) -> TensorDictBase:
@@ -66,15 +83,7 @@ def n_step_transitions_(td: TensorDictBase, n_steps: int, gamma: float) -> Tenso
         >>> td["next", "terminated"].squeeze(-1).tolist()
         [False, True, True, False]
     """
-    if isinstance(n_steps, bool) or int(n_steps) != n_steps or n_steps < 1:
-        raise ValueError(f"n_steps must be an integer of at least 1, got {n_steps!r}.")
-    if not 0.0 <= gamma <= 1.0:
-        raise ValueError(f"gamma must lie in [0, 1], got {gamma}.")
-    if STEPS_KEY in td.keys():
-        raise ValueError(
-            f"The transitions already hold {STEPS_KEY!r}: they are multi-step already. Load "
-            "the dataset again instead of applying the transform twice."
-        )
+    check_n_step_arguments(td, n_steps, gamma)
     n_steps = int(n_steps)
     n = td.shape[0]
     bounds, segment = episode_segments(td)
