@@ -32,8 +32,9 @@ def test_stats_match_numpy_population_std_plus_eps(monkeypatch):
     np.testing.assert_allclose(stats["loc"].numpy(), obs.mean(0), rtol=1e-6)
     np.testing.assert_allclose(stats["scale"].numpy(), obs.std(0) + 1e-3, rtol=1e-6)
     assert stats["scale"][2].item() == pytest.approx(1e-3)  # constant feature stays finite
-    with pytest.raises(ValueError, match="eps"):
-        norm.observation_stats(td, eps=0.0)
+    for bad in (0.0, -1.0, float("nan"), float("inf")):
+        with pytest.raises(ValueError, match="eps must be a positive finite number"):
+            norm.observation_stats(td, eps=bad)
 
 
 def test_normalise_then_denormalise_is_identity_on_both_keys(monkeypatch):

@@ -9,6 +9,7 @@ evaluation see the same inputs.
 
 from __future__ import annotations
 
+import math
 import os
 from collections.abc import Sequence
 from pathlib import Path
@@ -53,7 +54,7 @@ def observation_stats(
 
     Keyword Args:
         key: which entry to summarise.
-        eps: added to the standard deviation (must be > 0).
+        eps: added to the standard deviation (positive and finite).
 
     Returns:
         ``TensorDict(loc=[dim], scale=[dim])`` in float32.
@@ -64,8 +65,8 @@ def observation_stats(
         >>> s["loc"].tolist(), s["scale"].tolist()
         ([1.0, 5.0], [1.5, 0.5])
     """
-    if eps <= 0:
-        raise ValueError(f"eps must be positive, got {eps}.")
+    if not 0 < eps < math.inf:  # also refuses NaN, which would turn every observation to NaN
+        raise ValueError(f"eps must be a positive finite number, got {eps}.")
     data = td.get(key)
     n = data.shape[0]
     if n == 0:
