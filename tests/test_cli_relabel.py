@@ -114,3 +114,17 @@ def test_train_relabels_the_training_data_with_the_dataset_seed(
     main([*plain, "--output-dir", str(tmp_path / "c")])
     keys = seen[-1].data.keys(True)
     assert ("next", "penalty") not in keys and ("next", "reward_original") not in keys
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")
+def test_relabel_buffer_on_a_gpu_buffer_gives_the_cpu_result(cheetah_root):
+    # label functions, statistics and multi-step sums run on the CPU, as load_minari_buffer does
+    options = dict(
+        seed=3, label_fn=top_return_label, normalize_observations=True, n_steps=3, gamma=0.9
+    )
+    on_cpu = relabel_buffer(_raw(cheetah_root), CHEETAH_ID, "paper", **options)
+    gpu_raw = load_minari_buffer(CHEETAH_DATASET, root=cheetah_root, batch_size=8, device="cuda")
+    on_gpu = relabel_buffer(gpu_raw, CHEETAH_ID, "paper", **options)
+    assert on_gpu.data.device.type == "cuda" and on_gpu.sample().device.type == "cuda"
+    assert (on_gpu.data.cpu() == on_cpu.data).all()
+    torch.testing.assert_close(on_gpu.observation_stats["loc"], on_cpu.observation_stats["loc"])

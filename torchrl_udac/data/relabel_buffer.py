@@ -92,6 +92,11 @@ def relabel_buffer(
             "reward_scale=1, without normalize_observations and n_steps, and pass those options to "
             "relabel_buffer instead (the relabelling reads raw observations and rewards)."
         )
+    device = torch.device(buffer.storage.device)
+    if device.type != "cpu":
+        # The labels, statistics and multi-step sums are computed on the CPU, as
+        # load_minari_buffer computes them, and the result moves to the buffer's device.
+        td = td.cpu()
     level = reward_level(buffer.dataset_id or env_name, level)
     relabelled = relabel_rewards(td, env_name, preset, seed=seed, level=level)
     stats = prepare_transitions_(
@@ -102,11 +107,10 @@ def relabel_buffer(
         n_steps=n_steps,
         gamma=gamma,
     )
-    device = buffer.storage.device
     storage = (
         TensorStorage(relabelled)
-        if torch.device(device).type == "cpu"
-        else TensorStorage(relabelled, device=device)
+        if device.type == "cpu"
+        else TensorStorage(relabelled.to(device), device=device)
     )
     return DatasetReplayBuffer(
         dataset_id=buffer.dataset_id,
