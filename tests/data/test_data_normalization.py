@@ -79,3 +79,12 @@ def test_reward_scaling():
     rewards = td["next", "reward"].clone()
     norm.scale_rewards_(td, 0.1)
     torch.testing.assert_close(td["next", "reward"], 0.1 * rewards)
+
+
+@pytest.mark.parametrize("scale", [0.0, -1.0, float("nan"), float("inf")])
+def test_reward_scaling_refuses_a_scale_that_is_not_positive_and_finite(scale):
+    td = _td()
+    rewards = td["next", "reward"].clone()
+    with pytest.raises(ValueError, match="reward_scale must be a positive finite number"):
+        norm.scale_rewards_(td, scale)
+    assert torch.equal(td["next", "reward"], rewards)

@@ -32,6 +32,7 @@ from torchrl.data.replay_buffers.writers import ImmutableDatasetWriter
 from torchrl_udac.data.labels import GUIDANCE_LABEL_KEY
 from torchrl_udac.data.multistep import check_n_step_arguments, n_step_transitions_
 from torchrl_udac.data.normalization import (
+    check_reward_scale,
     normalize_observations_,
     observation_norm_transform,
     observation_stats,
@@ -293,8 +294,7 @@ def prepare_transitions_(
         >>> td["guidance_label"].tolist(), td["next", "reward"].squeeze(-1).tolist()
         ([0, 0, 1], [0.5, 0.5, 1.5])
     """
-    if reward_scale <= 0 or not np.isfinite(reward_scale):
-        raise ValueError(f"reward_scale must be a positive finite number, got {reward_scale}.")
+    check_reward_scale(reward_scale)
     if n_steps != 1:  # before anything is modified, so that bad arguments leave td as it was
         check_n_step_arguments(td, n_steps, gamma)
     if label_fn is not None:
@@ -378,8 +378,7 @@ def load_minari_buffer(
         >>> len(rb), rb.sample()["next", "reward"].shape
         (6, torch.Size([4, 1]))
     """
-    if reward_scale <= 0 or not np.isfinite(reward_scale):
-        raise ValueError(f"reward_scale must be a positive finite number, got {reward_scale}.")
+    check_reward_scale(reward_scale)
     td = minari_to_tensordict(dataset_id, root=root, scratch_dir=scratch_dir, info_keys=info_keys)
     dataset = MinariDataset(dataset_path(dataset_id, root) / "data")
     metadata = {

@@ -22,6 +22,7 @@ from torchrl_udac._atomic import atomic_torch_save
 
 __all__ = [
     "OBSERVATION_KEYS",
+    "check_reward_scale",
     "denormalize_observations_",
     "load_observation_stats",
     "normalize_observations_",
@@ -124,16 +125,27 @@ def denormalize_observations_(
     return td
 
 
+def check_reward_scale(scale: float) -> None:
+    """Raises a clear error unless ``scale`` is a positive finite number.
+
+    A zero, negative or NaN scale would erase the rewards, turn costs into gains or make every
+    target NaN.
+    """
+    if not 0 < scale < math.inf:
+        raise ValueError(f"reward_scale must be a positive finite number, got {scale}.")
+
+
 def scale_rewards_(
     td: TensorDictBase, scale: float, *, key: NestedKey = ("next", "reward")
 ) -> TensorDictBase:
-    """In place: ``reward <- scale * reward``.
+    """In place: ``reward <- scale * reward``; ``scale`` must be positive and finite.
 
     Examples:
         >>> td = TensorDict({("next", "reward"): torch.tensor([[2.0]])}, [1])
         >>> scale_rewards_(td, 0.5)["next", "reward"].tolist()
         [[1.0]]
     """
+    check_reward_scale(scale)
     if scale != 1.0:
         _apply(td, [key], lambda x: x * scale)
     return td
