@@ -228,8 +228,9 @@ class DiffusionBehaviorModel(TensorDictModuleBase):
             for step in reversed(range(self.num_steps)):
                 t = torch.full(shape[:-1], step, device=observation.device, dtype=torch.long)
                 eps = self.predict_noise(a, t, observation)
-                a0 = self._clip(self.schedule.predict_start_from_noise(a, t, eps))
-                mean, var = self.schedule.q_posterior(a0, a, t)
+                # the schedule's constants of this step, shared by the batch (no gather)
+                a0 = self._clip(self.schedule.predict_start_from_noise(a, step, eps))
+                mean, var = self.schedule.q_posterior(a0, a, step)
                 # the posterior variance of the last step is exactly 0, so is its guidance shift
                 if guided and step > 0:
                     grad_log_p = self.classifier.log_prob_grad(

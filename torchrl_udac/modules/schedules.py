@@ -90,7 +90,8 @@ def _check_steps(num_steps: int) -> None:
 class DiffusionSchedule(nn.Module):
     """The constants of a DDPM with ``betas`` (``beta_1..beta_N``), indexed by 0-based step ``t``.
 
-    Step ``t`` (``0..N-1``) is the paper's step ``i = t + 1``. Holds ``alphas_cumprod``
+    Step ``t`` (``0..N-1``) is the paper's step ``i = t + 1``; every method takes ``t`` as a
+    tensor of per-sample steps or as one ``int`` shared by the batch. Holds ``alphas_cumprod``
     (``abar``), the posterior ``q(a_{t-1} | a_t, a_0)`` coefficients and variances, and the pure
     maps between noise, noisy actions and clean actions.
 
@@ -132,7 +133,12 @@ class DiffusionSchedule(nn.Module):
         return self.betas.shape[0]
 
     @staticmethod
-    def _at(values: torch.Tensor, t: torch.Tensor, like: torch.Tensor) -> torch.Tensor:
+    def _at(values: torch.Tensor, t: torch.Tensor | int, like: torch.Tensor) -> torch.Tensor:
+        """``values[t]`` shaped to broadcast against ``like``: per sample for a tensor ``t``,
+        one 0-d constant for an ``int`` step shared by the whole batch (the same values,
+        without a gather)."""
+        if isinstance(t, int):
+            return values[t]
         return values[t].view(*t.shape, *([1] * (like.dim() - t.dim())))
 
     def q_sample(self, a0: torch.Tensor, t: torch.Tensor, noise: torch.Tensor) -> torch.Tensor:

@@ -5,7 +5,12 @@ from torchrl_udac.objectives.actor import DistortedActorLoss
 from torchrl_udac.objectives.critic import QuantileCriticLoss
 from torchrl_udac.objectives.diffusion import GuidedDiffusionBCLoss
 from torchrl_udac.objectives.dsac import DistributionalSACLoss
-from torchrl_udac.objectives.functional import conservative_gap, huber, quantile_huber_loss
+from torchrl_udac.objectives.functional import (
+    conservative_gap,
+    fused_quantile_huber_loss,
+    huber,
+    quantile_huber_loss,
+)
 from torchrl_udac.objectives.udac import UDACLoss
 
 __all__ = [
@@ -16,5 +21,6 @@ __all__ = [
     "UDACLoss",
     "conservative_gap",
     "huber",
+    "fused_quantile_huber_loss",
     "quantile_huber_loss",
 ]

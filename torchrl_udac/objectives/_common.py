@@ -8,7 +8,12 @@ from tensordict.nn import TensorDictModuleBase
 from tensordict.utils import NestedKey, unravel_key
 from torchrl.objectives.utils import ValueEstimators
 
-from torchrl_udac.objectives.functional import REDUCTIONS, quantile_huber_loss
+from torchrl_udac import fast_path
+from torchrl_udac.objectives.functional import (
+    REDUCTIONS,
+    fused_quantile_huber_loss,
+    quantile_huber_loss,
+)
 
 
 def evaluate_quantiles(
@@ -159,7 +164,8 @@ class TD0QuantileTargets:
         """The quantile Huber loss of each critic's ``quantiles [..., E, N]`` (levels
         ``tau [..., N]``) against the shared ``target [..., K]``, summed over critics: ``[...]``."""
         batch, num_critics = target.shape[:-1], quantiles.shape[-2]
-        return quantile_huber_loss(
+        loss_fn = fused_quantile_huber_loss if fast_path.enabled() else quantile_huber_loss
+        return loss_fn(
             quantiles,
             target.unsqueeze(-2).expand(*batch, num_critics, target.shape[-1]),
             tau.unsqueeze(-2).expand_as(quantiles),

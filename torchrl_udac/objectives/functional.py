@@ -6,7 +6,13 @@ import math
 
 import torch
 
-__all__ = ["REDUCTIONS", "conservative_gap", "huber", "quantile_huber_loss"]
+__all__ = [
+    "REDUCTIONS",
+    "conservative_gap",
+    "fused_quantile_huber_loss",
+    "huber",
+    "quantile_huber_loss",
+]
 
 REDUCTIONS = ("mean", "sum", "none")
 
@@ -52,6 +58,14 @@ def quantile_huber_loss(
         >>> quantile_huber_loss(pred, torch.tensor([[-2.0]]), torch.tensor([[0.25]]))
         tensor(1.1250)
     """
+    _check_quantile_shapes(prediction, target, tau, reduction)
+    delta = target.unsqueeze(-2) - prediction.unsqueeze(-1)  # [..., N, K]
+    weight = (tau.unsqueeze(-1) - (delta.detach() < 0).to(delta.dtype)).abs()
+    loss = (weight * huber(delta, kappa) / kappa).mean(dim=(-2, -1))
+    return _reduce(loss, reduction)
+
+
+def _check_quantile_shapes(prediction, target, tau, reduction) -> None:
     if reduction not in REDUCTIONS:
         raise ValueError(f"reduction must be one of {REDUCTIONS}, got {reduction!r}.")
     if prediction.shape != tau.shape:
@@ -64,14 +78,73 @@ def quantile_huber_loss(
             f"prediction [..., N] and target [..., K] must share batch dimensions, got "
             f"{tuple(prediction.shape)} and {tuple(target.shape)}."
         )
-    delta = target.unsqueeze(-2) - prediction.unsqueeze(-1)  # [..., N, K]
-    weight = (tau.unsqueeze(-1) - (delta.detach() < 0).to(delta.dtype)).abs()
-    loss = (weight * huber(delta, kappa) / kappa).mean(dim=(-2, -1))
+
+
+def _reduce(loss: torch.Tensor, reduction: str) -> torch.Tensor:
     if reduction == "mean":
         return loss.mean()
     if reduction == "sum":
         return loss.sum()
     return loss
+
+
+class _FusedQuantileHuber(torch.autograd.Function):
+    """The per-sample quantile Huber loss and its gradient with respect to the prediction,
+    both from one pass over the ``[..., N, K]`` pairs (see :func:`fused_quantile_huber_loss`)."""
+
+    @staticmethod
+    def forward(ctx, prediction, target, tau, kappa):
+        delta = target.unsqueeze(-2) - prediction.unsqueeze(-1)  # [..., N, K]
+        tau = tau.unsqueeze(-1)
+        weight = torch.where(delta < 0, 1.0 - tau, tau)  # |tau - 1{delta < 0}|
+        slope = delta.clamp(-kappa, kappa)  # dH/d(delta)
+        # H(d) = c (d - c / 2) with c = clamp(d, -k, k): d^2 / 2 inside, k (|d| - k / 2) outside
+        huber_values = delta.sub_(slope, alpha=0.5).mul_(slope)
+        scale = 1.0 / (delta.shape[-2] * delta.shape[-1] * kappa)
+        loss = (weight * huber_values).sum((-2, -1)).mul_(scale)
+        if ctx.needs_input_grad[0]:
+            ctx.save_for_backward(weight.mul_(slope).sum(-1).mul_(-scale))
+        return loss
+
+    @staticmethod
+    @torch.autograd.function.once_differentiable
+    def backward(ctx, grad_loss):
+        (grad_prediction,) = ctx.saved_tensors
+        return grad_loss.unsqueeze(-1) * grad_prediction, None, None, None
+
+
+def fused_quantile_huber_loss(
+    prediction: torch.Tensor,
+    target: torch.Tensor,
+    tau: torch.Tensor,
+    kappa: float = 1.0,
+    reduction: str = "mean",
+) -> torch.Tensor:
+    """:func:`quantile_huber_loss` with its gradient computed in the same pass.
+
+    The value is the same loss (to float rounding: the pairs are summed before the division by
+    ``N K kappa``); the gradient with respect to ``prediction``,
+    ``-(1 / (N K kappa)) sum_j |tau_i - 1{delta_ij < 0}| clamp(delta_ij, -kappa, kappa)``, is
+    formed in the forward pass, so the ``[..., N, K]`` pairs are gone before the backward pass
+    and it costs one product. ``target`` and ``tau`` are treated as constants (no gradient),
+    and the gradient is not differentiable again: use :func:`quantile_huber_loss` for either.
+
+    Examples:
+        >>> pred = torch.tensor([[0.0, 1.0]], requires_grad=True)
+        >>> target, tau = torch.tensor([[2.0, -2.0, 0.5]]), torch.tensor([[0.25, 0.75]])
+        >>> fast = fused_quantile_huber_loss(pred, target, tau)
+        >>> ref = quantile_huber_loss(pred, target, tau)
+        >>> bool(torch.allclose(fast, ref))
+        True
+        >>> (g_fast,), (g_ref,) = torch.autograd.grad(fast, pred), torch.autograd.grad(ref, pred)
+        >>> bool(torch.allclose(g_fast, g_ref))
+        True
+    """
+    _check_quantile_shapes(prediction, target, tau, reduction)
+    if kappa <= 0:
+        raise ValueError(f"kappa must be positive, got {kappa}.")
+    loss = _FusedQuantileHuber.apply(prediction, target.detach(), tau.detach(), float(kappa))
+    return _reduce(loss, reduction)
 
 
 def conservative_gap(

@@ -10,9 +10,26 @@ from torch import nn
 from torchrl.objectives import SoftUpdate
 from torchrl.trainers.trainers import OptimizationStepper
 
+from torchrl_udac import fast_path
 from torchrl_udac.objectives import UDACLoss
 
-__all__ = ["OptimizerStateMixin", "UDACStepper", "clip_gradients"]
+__all__ = ["OptimizerStateMixin", "UDACStepper", "clip_gradients", "make_adam"]
+
+
+def make_adam(params: list[nn.Parameter], lr: float) -> torch.optim.Adam:
+    """Adam over ``params``: on the fast path (:mod:`torchrl_udac.fast_path`) PyTorch's fused
+    kernel (one pass per tensor, the same update to float rounding) where every parameter is a
+    floating-point tensor on a device that has it, else the default implementation.
+
+    Examples:
+        >>> opt = make_adam([nn.Parameter(torch.zeros(2))], lr=1e-3)
+        >>> opt.defaults["fused"], opt.defaults["lr"]
+        (True, 0.001)
+    """
+    fused = fast_path.enabled() and all(
+        p.is_floating_point() and p.device.type in ("cpu", "cuda") for p in params
+    )
+    return torch.optim.Adam(params, lr=lr, fused=fused or None)
 
 
 def clip_gradients(parameters: list[nn.Parameter], max_norm: float | None) -> torch.Tensor:
@@ -156,8 +173,7 @@ class UDACStepper(OptimizerStateMixin, OptimizationStepper):
             self.param_groups["classifier"] = list(classifier.parameters())
             lrs["classifier"] = behavior_lr
         self.optimizers: dict[str, torch.optim.Optimizer] = {
-            name: torch.optim.Adam(params, lr=lrs[name])
-            for name, params in self.param_groups.items()
+            name: make_adam(params, lrs[name]) for name, params in self.param_groups.items()
         }
         self.target_updater = SoftUpdate(loss, tau=self.tau)
 
