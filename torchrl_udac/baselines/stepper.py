@@ -12,6 +12,8 @@ from torch import nn
 from torchrl.objectives import LossModule, SoftUpdate
 from torchrl.trainers.trainers import OptimizationStepper
 
+from torchrl_udac.trainers.guards import check_due, check_finite
+from torchrl_udac.trainers.guards import check_finite_every as _check_every
 from torchrl_udac.trainers.stepper import OptimizerStateMixin, clip_gradients
 
 __all__ = ["LossStepper", "UpdateGroup", "parameters_of"]
@@ -58,6 +60,13 @@ class LossStepper(OptimizerStateMixin, OptimizationStepper):
     with the updated critics; here the actor loss reads the critics as they were before this
     step's update.
 
+    The non-finite guard (:mod:`torchrl_udac.trainers.guards`), as in
+    :class:`~torchrl_udac.trainers.UDACStepper`: on a checked step, the step raises
+    :class:`~torchrl_udac.trainers.NonFiniteError` (naming the entry and the step) when a
+    parameter of the loss module, a summed loss entry or a due group's gradient norm is NaN or
+    infinite, before any optimiser steps. Each check is one read from the device (a host
+    synchronisation on a GPU); ``check_finite_every`` spaces them out.
+
     The interface matches :class:`~torchrl_udac.trainers.UDACStepper` (``steps_done``,
     ``last_output``, ``state_dict()`` with ``"steps_done"`` and ``"optimizers"``), so
     :class:`~torchrl_udac.trainers.OfflineTrainer` trains, checkpoints and resumes it.
@@ -71,6 +80,8 @@ class LossStepper(OptimizerStateMixin, OptimizationStepper):
         target_every: steps between target updates. Defaults to 1.
         clip_grad_norm: clip each group's gradient norm to this value (``None``: no clipping).
         batch_fn: applied to each batch before the loss (e.g. the map of actions to ``[-1, 1]``).
+        check_finite_every: steps between two non-finite checks (1: every step, 0: never).
+            Defaults to 1.
 
     Examples:
         >>> from torchrl_udac.baselines import make_td3bc
@@ -96,7 +107,9 @@ class LossStepper(OptimizerStateMixin, OptimizationStepper):
         target_every: int = 1,
         clip_grad_norm: float | None = None,
         batch_fn: Callable[[TensorDictBase], TensorDictBase] | None = None,
+        check_finite_every: int = 1,
     ) -> None:
+        self.check_finite_every = _check_every(check_finite_every)
         if not groups:
             raise ValueError("LossStepper needs at least one UpdateGroup.")
         if not 0 < tau <= 1:
@@ -124,10 +137,15 @@ class LossStepper(OptimizerStateMixin, OptimizationStepper):
 
     def step(self, trainer: Any, sub_batch: TensorDictBase) -> TensorDictBase:
         """One gradient step on ``sub_batch``; returns the detached losses and gradient norms."""
+        checked = check_due(self.check_finite_every, self.steps_done)
+        if checked:
+            check_finite(
+                dict(self.loss.named_parameters()), step=self.steps_done + 1, what="parameter"
+            )
         batch = self.batch_fn(sub_batch) if self.batch_fn is not None else sub_batch
         output = self.loss(batch)
         due = self.due()
-        terms = []
+        terms: dict[str, torch.Tensor] = {}
         for name in due:
             for key in self.groups[name].loss_keys:
                 value = output.get(key, None)
@@ -136,17 +154,25 @@ class LossStepper(OptimizerStateMixin, OptimizationStepper):
                         f"The loss module wrote no {key!r} entry for group {name!r}; it wrote "
                         f"{sorted(output.keys())}."
                     )
-                terms.append(value)
+                terms[key] = value
         for optimizer in self.optimizers.values():
             optimizer.zero_grad(set_to_none=True)
-        torch.stack([t.sum() for t in terms]).sum().backward()
+        torch.stack([t.sum() for t in terms.values()]).sum().backward()
         metrics: dict[str, torch.Tensor] = {}
         for name in due:
-            group = self.groups[name]
             metrics[f"grad_norm_{name}"] = clip_gradients(
-                group.parameters, self.clip_grad_norm
+                self.groups[name].parameters, self.clip_grad_norm
             ).detach()
-            group.optimizer.step()
+        if checked:  # before any optimiser steps
+            norms = {f"gradient norm of {name}": metrics[f"grad_norm_{name}"] for name in due}
+            check_finite(
+                {key: t.detach().sum() for key, t in terms.items()} | norms,
+                step=self.steps_done + 1,
+                hint="No optimiser stepped on it. Look for extreme values in the batch, or "
+                "lower the learning rates or clip the gradients (clip_grad_norm).",
+            )
+        for name in due:
+            self.groups[name].optimizer.step()
         if self.steps_done % self.target_every == 0:
             self.target_updater.step()
         for key, value in output.items():

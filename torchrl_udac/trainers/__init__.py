@@ -11,15 +11,18 @@ from torchrl_udac.trainers.checkpoint import (
     save_checkpoint,
     set_rng_state,
 )
+from torchrl_udac.trainers.guards import NonFiniteError, check_finite
 from torchrl_udac.trainers.offline import OfflineCollector, OfflineTrainer, seed_everything
 from torchrl_udac.trainers.stepper import UDACStepper, clip_gradients
 
 __all__ = [
     "CheckpointError",
+    "NonFiniteError",
     "OfflineCollector",
     "OfflineTrainer",
     "UDACStepper",
     "atomic_torch_save",
+    "check_finite",
     "check_state_dict_matches",
     "clip_gradients",
     "get_rng_state",

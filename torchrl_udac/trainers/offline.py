@@ -10,6 +10,11 @@ once per gradient step, not once per outer iteration as with ``Trainer``'s
 hook. The ``Trainer``'s own progress bar, logging and checkpointing are switched off: the
 progress bar here shows the losses, the logger receives every metric under its gradient step,
 and checkpoints hold what resuming needs (see :mod:`torchrl_udac.trainers.checkpoint`).
+
+A non-finite loss, gradient or parameter stops the run with a
+:class:`~torchrl_udac.trainers.NonFiniteError` naming it and the step (the stepper's guard,
+:mod:`torchrl_udac.trainers.guards`), and a checkpoint whose networks, targets or optimiser
+states hold a NaN or an infinity is never written: the last finite checkpoint stays.
 """
 
 from __future__ import annotations
@@ -42,6 +47,7 @@ from torchrl_udac.trainers.checkpoint import (
     save_checkpoint,
     set_rng_state,
 )
+from torchrl_udac.trainers.guards import check_finite, floating_tensors
 from torchrl_udac.trainers.stepper import UDACStepper
 
 __all__ = ["OfflineCollector", "OfflineTrainer", "seed_everything"]
@@ -105,7 +111,8 @@ class OfflineTrainer:
         total_steps (int): gradient steps of the run, classifier pre-training included.
         classifier_pretrain_steps (int): classifier-only steps first. Defaults to 0.
         actor_warmup_steps (int): then steps without the actor's update. Defaults to 0.
-        critic_lr, behavior_lr, actor_lr, tau, clip_grad_norm: see :class:`UDACStepper`.
+        critic_lr, behavior_lr, actor_lr, tau, clip_grad_norm, check_finite_every: see
+            :class:`UDACStepper`.
         seed (int, optional): seeds torch, NumPy and ``random`` when a run starts from step 0.
         device: where batches are moved before the step. Defaults to ``"cpu"``.
         logger (torchrl Logger, optional): receives every metric (``train/...`` every
@@ -127,7 +134,8 @@ class OfflineTrainer:
             ``last_output`` and ``state_dict()``/``load_state_dict()`` with ``"steps_done"`` and
             ``"optimizers"`` entries, as :class:`UDACStepper` does; the UDAC step's own
             arguments (learning rates, ``tau``, ``clip_grad_norm``,
-            ``classifier_pretrain_steps``, ``actor_warmup_steps``) are then not used and must
+            ``classifier_pretrain_steps``, ``actor_warmup_steps``, ``check_finite_every``) are
+            then not used and must
             keep their defaults (a changed one raises ``ValueError``).
         policy (module, optional): the evaluated policy. Defaults to ``loss.actor_network``.
 
@@ -160,6 +168,7 @@ class OfflineTrainer:
         actor_lr: float = 1e-4,
         tau: float = 0.005,
         clip_grad_norm: float | None = None,
+        check_finite_every: int = 1,
         seed: int | None = None,
         device: str | torch.device = "cpu",
         logger: Logger | None = None,
@@ -204,6 +213,7 @@ class OfflineTrainer:
             "clip_grad_norm": clip_grad_norm,
             "classifier_pretrain_steps": classifier_pretrain_steps,
             "actor_warmup_steps": actor_warmup_steps,
+            "check_finite_every": check_finite_every,
         }
         if stepper is None:
             stepper = UDACStepper(loss, **step_arguments)
@@ -262,15 +272,28 @@ class OfflineTrainer:
         return state
 
     def save(self, path: str | os.PathLike | None = None) -> Path:
-        """Writes a checkpoint (atomically) to ``path`` or ``checkpoint_path``."""
+        """Writes a checkpoint (atomically) to ``path`` or ``checkpoint_path``.
+
+        Raises:
+            NonFiniteError: when a network, target network or optimiser state holds a NaN or an
+                infinity; nothing is written, so the file keeps the last finite checkpoint.
+        """
         path = path if path is not None else self.checkpoint_path
         if path is None:
             raise ValueError("No checkpoint path: pass one or set checkpoint_path.")
+        optimizers = self.stepper.state_dict()["optimizers"]
+        state = {"loss": self.loss.state_dict(), "optimizers": optimizers}
+        check_finite(
+            dict(floating_tensors(state)),
+            step=self.step,
+            what="checkpoint",
+            hint=f"Refusing to write it: {path} keeps the last finite checkpoint.",
+        )
         return save_checkpoint(
             path,
             step=self.step,
             loss=self.loss,
-            optimizers=self.stepper.state_dict()["optimizers"],
+            optimizers=optimizers,
             sampler_state=self._sampler_state(),
             config=self.config,
             extra={**self.extra, "evaluations": self.evaluations},
@@ -321,7 +344,7 @@ class OfflineTrainer:
         return evaluate_policy(
             self.eval_env,
             self.policy,
-            num_episodes=num_episodes or self.eval_episodes,
+            num_episodes=self.eval_episodes if num_episodes is None else num_episodes,
             **kwargs,
         )
 

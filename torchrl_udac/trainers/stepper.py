@@ -11,6 +11,8 @@ from torchrl.objectives import SoftUpdate
 from torchrl.trainers.trainers import OptimizationStepper
 
 from torchrl_udac.objectives import UDACLoss
+from torchrl_udac.trainers.guards import check_due, check_finite
+from torchrl_udac.trainers.guards import check_finite_every as _check_every
 
 __all__ = ["OptimizerStateMixin", "UDACStepper", "clip_gradients"]
 
@@ -29,6 +31,12 @@ def clip_gradients(parameters: list[nn.Parameter], max_norm: float | None) -> to
     if max_norm is None:
         return torch.linalg.vector_norm(torch.stack([p.grad.norm() for p in params]))
     return nn.utils.clip_grad_norm_(params, max_norm)
+
+
+_NON_FINITE_HINT = (
+    "Its optimiser did not step on it. Look for extreme values in the batch (rewards, observations), "
+    "or lower the learning rates or clip the gradients (clip_grad_norm)."
+)
 
 
 class OptimizerStateMixin:
@@ -74,6 +82,15 @@ class UDACStepper(OptimizerStateMixin, OptimizationStepper):
     the actor's: the critics learn the value of the initial perturbation of behaviour samples
     before the actor follows them.
 
+    The non-finite guard (:mod:`torchrl_udac.trainers.guards`): on a checked step, the step
+    first raises :class:`~torchrl_udac.trainers.NonFiniteError` if a parameter of the loss
+    module is NaN or infinite, and each optimiser steps only once its loss and gradient norm
+    are found finite; otherwise the step raises, naming the loss and the step, and that
+    optimiser (and every later one of the step) does not step, so a NaN reward or a diverging
+    loss never reaches the parameters. Each check reads one boolean back from the device: free
+    on the CPU, a host synchronisation per optimiser on a GPU; ``check_finite_every`` spaces
+    the checks out.
+
     Args:
         loss (UDACLoss): the loss module (its networks are the ones optimised).
 
@@ -88,6 +105,8 @@ class UDACStepper(OptimizerStateMixin, OptimizationStepper):
             Defaults to 0.
         actor_warmup_steps (int): steps after the pre-training that leave the perturbation
             network as it is (no ``loss_actor``, no actor gradient). Defaults to 0.
+        check_finite_every (int): steps between two non-finite checks (1: every step, 0:
+            never). Defaults to 1.
 
     Examples:
         >>> from torchrl_udac.trainers.builder import make_udac
@@ -114,7 +133,9 @@ class UDACStepper(OptimizerStateMixin, OptimizationStepper):
         clip_grad_norm: float | None = None,
         classifier_pretrain_steps: int = 0,
         actor_warmup_steps: int = 0,
+        check_finite_every: int = 1,
     ) -> None:
+        self.check_finite_every = _check_every(check_finite_every)
         for name, value in (("critic_lr", critic_lr), ("behavior_lr", behavior_lr)):
             if not value > 0:
                 raise ValueError(f"{name} must be positive, got {value}.")
@@ -180,6 +201,14 @@ class UDACStepper(OptimizerStateMixin, OptimizationStepper):
             self.optimizers[group].zero_grad(set_to_none=True)
         value.backward()
         norms = [clip_gradients(self.param_groups[group], self.clip_grad_norm) for group in groups]
+        # ---- non-finite guard: no optimiser steps on a non-finite loss or gradient ----
+        if check_due(self.check_finite_every, self.steps_done):
+            gradients = {f"gradient norm of {g}": n for g, n in zip(groups, norms, strict=True)}
+            check_finite(
+                {f"loss_{name}": value.detach(), **gradients},
+                step=self.steps_done + 1,
+                hint=_NON_FINITE_HINT,
+            )
         for group in groups:
             self.optimizers[group].step()
         return norms[0].detach()
@@ -197,6 +226,10 @@ class UDACStepper(OptimizerStateMixin, OptimizationStepper):
 
     def step(self, trainer: Any, sub_batch: TensorDictBase) -> TensorDictBase:
         """One gradient step on ``sub_batch``; returns the detached losses and gradient norms."""
+        if check_due(self.check_finite_every, self.steps_done):  # the non-finite guard
+            check_finite(
+                dict(self.loss.named_parameters()), step=self.steps_done + 1, what="parameter"
+            )
         out: dict[str, torch.Tensor] = {}
         if self.pretraining:
             if self.loss.behavior_loss.tensor_keys.label not in sub_batch.keys(True):
