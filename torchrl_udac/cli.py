@@ -15,10 +15,13 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import csv
 import io
 import json
+import math
 import os
+import signal
 import sys
 from collections.abc import Iterator, Mapping, Sequence
 from contextlib import contextmanager
@@ -34,6 +37,7 @@ from torchrl_udac.flags import add_dataclass_flags, optional
 
 __all__ = [
     "DEFAULT_STEPS",
+    "RESUMABLE_SETTINGS",
     "TrainConfig",
     "build_parser",
     "evaluate_checkpoint",
@@ -131,11 +135,20 @@ class TrainConfig:
         logger: TorchRL logger: ``csv`` (default, no extra install), ``tensorboard`` or ``wandb``
             (each needs its package installed).
         checkpoint_interval: steps between checkpoints (0: only the final one).
-        output_dir: where logs, checkpoint, results and figures go.
-        resume: continue from ``output_dir/checkpoint.pt`` when it exists (refused when the
-            dataset's arrays differ from those the checkpoint was trained on).
+        check_finite_every: steps between two checks that the losses, gradients and
+            parameters are finite (1, the default: every step; 0: never). A NaN or an infinity
+            stops the run at that step, naming the loss, and the last finite checkpoint stays.
+            On a GPU each check waits for the device.
+        output_dir: where logs, checkpoint, results and figures go. A run holds an exclusive
+            lock on it (``run.lock``): a second run into the same folder is refused.
+        resume: continue from ``output_dir/checkpoint.pt`` when it exists. Refused when a
+            setting differs from the checkpoint's, except those of
+            :data:`RESUMABLE_SETTINGS`, and when the dataset's arrays differ from those the
+            checkpoint was trained on.
         overwrite: start over in an ``output_dir`` that holds a run (its ``checkpoint.pt`` or
-            ``results.json``), replacing it; without it or ``resume`` such a folder is refused.
+            ``results.json``): the old run's files are moved into ``output_dir/replaced-<n>``
+            before the new run writes anything; without it or ``resume`` such a folder is
+            refused.
         progress: show a progress bar.
         plots: write the figures.
     """
@@ -190,6 +203,7 @@ class TrainConfig:
     log_interval: int = 10
     logger: str = "csv"
     checkpoint_interval: int = 50
+    check_finite_every: int = 1
     output_dir: str = "runs/udac-riskypointmass"
     resume: bool = False
     overwrite: bool = False
@@ -216,13 +230,17 @@ class TrainConfig:
         return 0 if self.label == "none" else min(self.classifier_pretrain_steps, self.steps)
 
     def validate(self) -> None:
-        """Refuses flag combinations that cannot train, with an error naming the flags.
+        """Refuses flags that cannot train, with an error naming the flag: unknown names
+        (method, recipe, distortion and its parameters, label, ...), numbers that are not
+        finite, out of range or not positive, and combinations that cannot train.
 
         ``udac train`` calls it before the dataset is loaded or built and before anything is
         written, so a wrong flag costs no collection time and leaves no run folder.
         """
         from torchrl_udac.baselines import is_baseline
 
+        _check_names(self)
+        _check_numbers(self)
         if self.threads is not None and self.threads < 0:
             raise ValueError(
                 f"--threads must be positive (or 0: keep the current count), got {self.threads}."
@@ -256,7 +274,6 @@ class TrainConfig:
             )
         if baseline:
             return
-        self.parsed_distortion_params()
         pretrain = self.pretrain_steps
         if self.actor_warmup_steps and pretrain + self.actor_warmup_steps >= self.steps:
             raise ValueError(
@@ -320,6 +337,175 @@ class TrainConfig:
         return udac_variant_kwargs(self.method_key, kwargs)
 
 
+#: Settings of ``udac train`` that ``--resume`` lets differ from the checkpoint's: how long
+#: the run goes on (``steps``, at least the checkpoint's step), what it evaluates, logs,
+#: checkpoints and shows, where its folders are (the data guard compares the arrays, not the
+#: path), and the thread count (the last bits of the numbers may then differ). Every other
+#: setting must be the checkpoint's.
+RESUMABLE_SETTINGS = (
+    "steps",
+    "threads",
+    "datasets_root",
+    "eval_episodes",
+    "eval_interval",
+    "log_interval",
+    "checkpoint_interval",
+    "check_finite_every",
+    "output_dir",
+    "resume",
+    "overwrite",
+    "progress",
+    "plots",
+)
+
+
+def _flag(name: str) -> str:
+    return "--" + name.replace("_", "-")
+
+
+#: ``{field: (lowest, highest, lowest included)}``: ``None`` is no bound; the highest bound is
+#: always included.
+_RANGES: dict[str, tuple[float | None, float | None, bool]] = {
+    "steps": (1, None, True),
+    "batch_size": (1, None, True),
+    "dataset_budget": (1, None, True),
+    "lam": (0, 1, True),
+    "hidden": (1, None, True),
+    "critic_hidden": (1, None, True),
+    "diffusion_steps": (1, None, True),
+    "guidance_scale": (0, None, True),
+    "label_horizon": (1, None, True),
+    "classifier_pretrain_steps": (0, None, True),
+    "actor_warmup_steps": (0, None, True),
+    "critic_lr": (0, None, False),
+    "behavior_lr": (0, None, False),
+    "actor_lr": (0, None, False),
+    "tau": (0, 1, False),
+    "clip_grad_norm": (0, None, False),
+    "gamma": (0, 1, True),
+    "num_quantiles": (1, None, True),
+    "num_tau_samples": (1, None, True),
+    "perturbation_penalty": (0, None, True),
+    "conservative_weight": (0, None, True),
+    "n_step": (1, None, True),
+    "reward_scale": (0, None, False),
+    "eval_episodes": (1, None, True),
+    "eval_interval": (0, None, True),
+    "eval_interval_episodes": (1, None, True),
+    "eval_num_envs": (1, None, True),
+    "log_interval": (0, None, True),
+    "checkpoint_interval": (0, None, True),
+    "check_finite_every": (0, None, True),
+}
+
+
+def _check_numbers(config: TrainConfig) -> None:
+    """Every number of ``config`` finite and in its range (:data:`_RANGES`)."""
+    for field in fields(config):
+        value = getattr(config, field.name)
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            continue
+        if not math.isfinite(value):
+            raise ValueError(f"{_flag(field.name)} must be a finite number, got {value}.")
+        if field.name not in _RANGES:
+            continue
+        low, high, closed = _RANGES[field.name]
+        too_low = low is not None and (value < low if closed else value <= low)
+        if too_low or (high is not None and value > high):
+            if high is None:
+                wanted = f"{'at least' if closed else 'greater than'} {low}"
+            else:
+                wanted = f"in {'[' if closed else '('}{low}, {high}]"
+            raise ValueError(f"{_flag(field.name)} must be {wanted}, got {value}.")
+
+
+def _check_names(config: TrainConfig) -> None:
+    """Every name of ``config`` known: method, recipe, reward preset, distortion (built with its
+    parameters), label, estimator, critic reduction, logger and device."""
+    from torchrl_udac.data import RECIPES
+    from torchrl_udac.distortions import make_distortion
+    from torchrl_udac.envs.stochastic_rewards import PRESETS
+
+    _ = config.method_key  # raises on an unknown method
+    if config.dataset_id is None and config.recipe not in RECIPES:
+        raise ValueError(
+            f"Unknown --recipe {config.recipe!r}: choose one of {', '.join(RECIPES)}, or pass "
+            "--dataset-id."
+        )
+    if config.reward_preset is not None and config.reward_preset not in PRESETS:
+        raise ValueError(
+            f"--reward-preset must be one of {', '.join(PRESETS)} (or none), got "
+            f"{config.reward_preset!r}."
+        )
+    for name, allowed in (
+        ("label", _LABELS),
+        ("estimator", _ESTIMATORS),
+        ("critic_reduction", _CRITIC_REDUCTIONS),
+        ("logger", _LOGGERS),
+    ):
+        if getattr(config, name) not in allowed:
+            raise ValueError(
+                f"{_flag(name)} must be one of {', '.join(allowed)}, got {getattr(config, name)!r}."
+            )
+    params = config.parsed_distortion_params() or {}
+    if config.distortion == "cvar" and not params:
+        params = {"alpha": 0.1}  # make_udac's default
+    try:
+        make_distortion(config.distortion, **params)
+    except (TypeError, ValueError) as err:
+        raise ValueError(f"--distortion {config.distortion!r}: {err}") from None
+    try:
+        torch.device(config.device)
+    except RuntimeError as err:
+        raise ValueError(f"--device {config.device!r} is not a torch device: {err}") from None
+
+
+def _check_resumable(
+    checkpoint: Path, saved: Mapping[str, Any], step: int, config: TrainConfig
+) -> None:
+    """Refuses to resume the checkpoint (its ``saved`` config, at ``step``) with settings that
+    differ from its own, except :data:`RESUMABLE_SETTINGS`, naming each."""
+    from torchrl_udac.trainers import CheckpointError
+
+    differ = []
+    for field in fields(TrainConfig):
+        if field.name in RESUMABLE_SETTINGS:
+            continue
+        before = saved.get(field.name, field.default)  # a setting newer than the checkpoint
+        now = getattr(config, field.name)
+        if field.name == "method":
+            from torchrl_udac.baselines import canonical_method
+
+            before, now = canonical_method(before), canonical_method(now)
+        if before != now:
+            differ.append(f"{_flag(field.name)} {now!r} (the checkpoint's: {before!r})")
+    before_steps = saved.get("steps", config.steps)
+    old = replace(
+        config,
+        steps=before_steps,
+        classifier_pretrain_steps=saved.get(
+            "classifier_pretrain_steps", config.classifier_pretrain_steps
+        ),
+    )
+    if not differ and old.pretrain_steps != config.pretrain_steps:
+        differ.append(
+            f"--steps {config.steps} changes the classifier's pre-training from "
+            f"{old.pretrain_steps} to {config.pretrain_steps} steps"
+        )
+    if differ:
+        raise CheckpointError(
+            f"--resume refuses settings that differ from those {checkpoint} was trained with: "
+            f"{'; '.join(differ)}. Only {', '.join(_flag(n) for n in RESUMABLE_SETTINGS)} may "
+            "change on --resume; pass the checkpoint's settings (its config.json), or start a "
+            "new run in another --output-dir."
+        )
+    if config.steps < step:
+        raise CheckpointError(
+            f"{checkpoint} is at step {step}, beyond --steps {config.steps}; pass --steps "
+            f"{step} or more."
+        )
+
+
 # ---------------------------------------------------------------------------------- parsing
 _LABELS = ("top_return", "no_risk", "none")
 _LOGGERS = ("csv", "tensorboard", "wandb")
@@ -346,6 +532,19 @@ def _add_config_flags(parser: argparse.ArgumentParser) -> None:
             "steps": (
                 "(fewer than the prior work's 10 000: this keeps the job, dataset build "
                 "included, within about 15 minutes on a shared 2-core CPU)"
+            ),
+            "resume": (
+                "(continue the run in --output-dir; every setting must be the checkpoint's "
+                f"except {', '.join(_flag(n) for n in RESUMABLE_SETTINGS)}, and the dataset's "
+                "arrays must be those it was trained on)"
+            ),
+            "overwrite": (
+                "(start over in a folder that holds a run; its files are moved into "
+                "<output-dir>/replaced-<n> first)"
+            ),
+            "check_finite_every": (
+                "(steps between two checks that losses, gradients and parameters are "
+                "finite; 1: every step, 0: never; on a GPU each check waits for the device)"
             ),
         },
     )
@@ -475,16 +674,23 @@ def torch_threads(count: int | None) -> Iterator[None]:
         torch.set_num_threads(before)
 
 
-def _close_keeping_threads(env) -> None:
+def _close_keeping_threads(env, *, quiet: bool = False) -> None:
     """Closes an evaluation environment now, not whenever it is garbage-collected, and keeps
     torch's thread count. TorchRL's batched environments (``SerialEnv``, ``ParallelEnv``) set
     the count when they close, to the smaller of the count when torchrl was imported and the
     current count plus their number of environments; left to the collector, a ``--threads 1``
     command run in a process that goes on (a notebook, the tests) would change the caller's
-    count at some later moment."""
+    count at some later moment. ``quiet``: an error of the closing itself is dropped (while
+    another error is on its way, so that it is the one shown)."""
     threads = torch.get_num_threads()
-    env.close()
-    torch.set_num_threads(threads)
+    try:
+        if not getattr(env, "is_closed", False):
+            env.close()
+    except Exception:
+        if not quiet:
+            raise
+    finally:
+        torch.set_num_threads(threads)
 
 
 def _table(metrics_by_method: dict[str, list[dict[str, float]]], env_id: str):
@@ -642,18 +848,49 @@ def _make_logger(kind: str, output_dir: Path):
 
 
 def _train(config: TrainConfig) -> dict[str, Any]:
-    """``udac train``: the run on ``config.threads`` torch threads; the caller's count is back
-    afterwards (a notebook or a grid run in one process keeps its own)."""
+    """``udac train``: the run on ``config.threads`` torch threads, holding the lock of its
+    ``--output-dir``; the caller's count is back afterwards (a notebook or a grid run in one
+    process keeps its own). A SIGTERM ends the run like a Ctrl-C (``SystemExit``), so that the
+    dataset's scratch copy is removed and the lock released."""
+    from torchrl_udac._run_folder import lock_run_folder
+
     config.validate()  # before any dataset is built or file written
-    with torch_threads(config.threads):
+    with _terminate_cleanly(), torch_threads(config.threads), lock_run_folder(config.output_dir):
         return _train_validated(config)
 
 
+@contextlib.contextmanager
+def _terminate_cleanly() -> Iterator[None]:
+    """Within the block, SIGTERM raises ``SystemExit(143)`` in the main thread (elsewhere it is
+    left alone), so that ``finally`` blocks and exit handlers run."""
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def _exit(signum: int, frame: Any) -> None:
+        raise SystemExit(128 + signum)
+
+    before = signal.signal(signal.SIGTERM, _exit)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, before)
+
+
 def _train_validated(config: TrainConfig) -> dict[str, Any]:
+    from torchrl_udac._run_folder import set_aside
     from torchrl_udac.baselines import is_baseline, make_baseline
-    from torchrl_udac.data import STEPS_KEY, build_dataset, dataset_digest, load_minari_buffer
+    from torchrl_udac.data import (
+        STEPS_KEY,
+        build_dataset,
+        check_dataset_matches_env,
+        dataset_digest,
+        load_minari_buffer,
+    )
     from torchrl_udac.data.relabel_buffer import relabel_buffer
-    from torchrl_udac.trainers import OfflineTrainer, make_udac, seed_everything
+    from torchrl_udac.trainers import OfflineTrainer, load_checkpoint, make_udac, seed_everything
 
     method = config.method_key
     baseline = is_baseline(method)
@@ -664,7 +901,14 @@ def _train_validated(config: TrainConfig) -> dict[str, Any]:
             f"{output_dir} holds a run ({', '.join(held)}); pass --resume to continue it, "
             "--overwrite to start over and replace it, or another --output-dir."
         )
-    output_dir.mkdir(parents=True, exist_ok=True)
+    checkpoint = output_dir / "checkpoint.pt"
+    resuming = config.resume and checkpoint.is_file()
+    trained_on = None
+    if resuming:  # before any data is built: the checkpoint's settings and its digest
+        payload = load_checkpoint(checkpoint)
+        _check_resumable(checkpoint, payload["config"], payload["step"], config)
+        trained_on = payload["extra"].get("dataset_sha256")
+        del payload
     dataset_id = config.dataset_id or build_dataset(
         config.recipe,
         seed=config.dataset_seed,
@@ -699,10 +943,10 @@ def _train_validated(config: TrainConfig) -> dict[str, Any]:
             f"[udac] relabelled {len(buffer)} transitions ({config.reward_preset}, {level}): "
             f"{penalties} penalties drawn"
         )
-    digest = dataset_digest(dataset_id, config.datasets_root)
-    checkpoint = output_dir / "checkpoint.pt"
-    if config.resume and checkpoint.is_file():
-        _check_same_data(checkpoint, dataset_id, digest)
+    # from the stored arrays, not the metadata's record: data changed in place are caught
+    digest = dataset_digest(dataset_id, config.datasets_root, recompute=True)
+    if resuming:
+        _check_same_data(checkpoint, trained_on, dataset_id, digest)
     data = buffer.data
     if config.n_step != 1:
         steps = data[STEPS_KEY].float().mean()
@@ -711,34 +955,41 @@ def _train_validated(config: TrainConfig) -> dict[str, Any]:
     space = buffer.action_space
     low = torch.as_tensor(space.low, dtype=torch.float32) if space is not None else -1.0
     high = torch.as_tensor(space.high, dtype=torch.float32) if space is not None else 1.0
-    seed_everything(config.seed)
-    if baseline:
-        model_kwargs = config.baseline_kwargs()
-        algorithm = make_baseline(method, obs_dim, act_dim, low, high, **model_kwargs)
-        loss = algorithm.loss.to(config.device)
-        model_kwargs = {"method": method, **algorithm.config}
-        method_kwargs: dict[str, Any] = {
-            "stepper": algorithm.stepper,
-            "policy": algorithm.policy.to(config.device),
-        }
-    else:
-        model_kwargs = config.model_kwargs()
-        _, _, loss = make_udac(obs_dim, act_dim, low, high, **model_kwargs)
-        loss = loss.to(config.device)
-        method_kwargs = {
-            "classifier_pretrain_steps": config.pretrain_steps,
-            "actor_warmup_steps": config.actor_warmup_steps,
-            "critic_lr": config.critic_lr,
-            "behavior_lr": config.behavior_lr,
-            "actor_lr": config.actor_lr,
-            "tau": config.tau,
-            "clip_grad_norm": config.clip_grad_norm,
-        }
     stats = buffer.observation_stats
     env = _make_eval_env(
         env_id, config.reward_preset, config.device, stats, config.eval_num_envs, level
     )
     try:
+        check_dataset_matches_env(buffer, env)  # before any network is built or step taken
+        seed_everything(config.seed)
+        if baseline:
+            model_kwargs = config.baseline_kwargs()
+            algorithm = make_baseline(method, obs_dim, act_dim, low, high, **model_kwargs)
+            algorithm.stepper.check_finite_every = config.check_finite_every
+            loss = algorithm.loss.to(config.device)
+            model_kwargs = {"method": method, **algorithm.config}
+            method_kwargs: dict[str, Any] = {
+                "stepper": algorithm.stepper,
+                "policy": algorithm.policy.to(config.device),
+            }
+        else:
+            model_kwargs = config.model_kwargs()
+            _, _, loss = make_udac(obs_dim, act_dim, low, high, **model_kwargs)
+            loss = loss.to(config.device)
+            method_kwargs = {
+                "classifier_pretrain_steps": config.pretrain_steps,
+                "actor_warmup_steps": config.actor_warmup_steps,
+                "critic_lr": config.critic_lr,
+                "behavior_lr": config.behavior_lr,
+                "actor_lr": config.actor_lr,
+                "tau": config.tau,
+                "clip_grad_norm": config.clip_grad_norm,
+                "check_finite_every": config.check_finite_every,
+            }
+        if config.overwrite:  # the old run's files go before the new run writes any
+            moved = set_aside(output_dir)
+            if moved is not None:
+                print(f"[udac] --overwrite: the previous run's files are now in {moved}")
         history_file = output_dir / "eval_history.csv"
         trainer = OfflineTrainer(
             loss,
@@ -773,7 +1024,7 @@ def _train_validated(config: TrainConfig) -> dict[str, Any]:
             progress_bar=config.progress,
             on_evaluation=lambda step, result: _write_csv(history_file, trainer.evaluations),
         )
-        if config.resume and checkpoint.is_file():
+        if resuming:
             print(f"[udac] resuming {checkpoint} at step {trainer.resume()}")
         # once a resume has been accepted, so that it describes the checkpoint
         atomic_write_text(output_dir / "config.json", json.dumps(asdict(config), indent=1))
@@ -785,8 +1036,10 @@ def _train_validated(config: TrainConfig) -> dict[str, Any]:
             steps = f"{run['step'] - start_step} steps (from step {start_step} to {run['step']})"
         print(f"[udac] {steps} in {run['wall_time']:.1f} s ({rate:.2f} updates/s)")
         result = trainer.evaluate(config.eval_episodes, record_observations=True)
-    finally:
-        _close_keeping_threads(env)
+    except BaseException:
+        _close_keeping_threads(env, quiet=True)  # the error that stopped the run is the one shown
+        raise
+    _close_keeping_threads(env)
     return _finish(
         result,
         env_id=env_id,
@@ -809,17 +1062,21 @@ def _train_validated(config: TrainConfig) -> dict[str, Any]:
     )
 
 
-def _check_same_data(checkpoint: Path, dataset_id: str, digest: str) -> None:
-    """Refuses to resume a run on other data than it was trained on (a rebuilt dataset)."""
-    from torchrl_udac.trainers import CheckpointError, load_checkpoint
+def _check_same_data(
+    checkpoint: Path, trained_on: str | None, dataset_id: str, digest: str
+) -> None:
+    """Refuses to resume a run on other data than it was trained on (a rebuilt dataset, or
+    arrays changed in place): ``trained_on`` is the checkpoint's digest, ``digest`` the one
+    computed from the stored arrays now."""
+    from torchrl_udac.trainers import CheckpointError
 
-    trained_on = load_checkpoint(checkpoint)["extra"].get("dataset_sha256")
     if trained_on is not None and trained_on != digest:
         raise CheckpointError(
             f"{checkpoint} was trained on data with digest {trained_on}, but {dataset_id!r} "
-            f"now holds data with digest {digest}: the dataset was rebuilt, and another "
-            "machine's kernels build other data from the same seed. Resume with the data it "
-            "was trained on, or start a new run in another --output-dir."
+            f"now holds data with digest {digest} (computed from its arrays): the dataset was "
+            "rebuilt or changed, and another machine's kernels build other data from the same "
+            "seed. Resume with the data it was trained on, or start a new run in another "
+            "--output-dir."
         )
 
 

@@ -13,9 +13,11 @@ The transitions use the project's keys: "observation", "action", "episode",
 
 from __future__ import annotations
 
+import errno
 import os
 import shutil
 import tempfile
+import warnings
 import weakref
 from collections.abc import Callable, Sequence
 from typing import Any
@@ -128,11 +130,104 @@ def _info_array(infos: dict | None, key: str, steps: int, episode: int) -> np.nd
     return value.reshape(steps, -1)
 
 
+#: How far outside the action space (as a share of its width) an action may lie before the
+#: loader warns.
+ACTION_TOLERANCE = 0.1
+_SCRATCH_PREFIX = "udac-"
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # another user's process
+        return True
+    return True
+
+
+def remove_stale_scratch(scratch_dir: str | os.PathLike | None = None) -> list[str]:
+    """Removes the scratch copies (``udac-<pid>-...`` folders) that processes no longer alive
+    left in ``scratch_dir`` (default: the system temporary folder), e.g. after a ``kill -9``;
+    returns the removed paths. Copies of live processes and other files are left alone.
+    """
+    parent = tempfile.gettempdir() if scratch_dir is None else os.fspath(scratch_dir)
+    removed = []
+    try:
+        names = os.listdir(parent)
+    except OSError:
+        return removed
+    for name in names:
+        if not name.startswith(_SCRATCH_PREFIX):
+            continue
+        pid = name[len(_SCRATCH_PREFIX) :].split("-", 1)[0]
+        path = os.path.join(parent, name)
+        if pid.isdigit() and not _pid_alive(int(pid)) and os.path.isdir(path):
+            shutil.rmtree(path, ignore_errors=True)
+            removed.append(path)
+    return removed
+
+
 def _make_scratch(scratch_dir: str | os.PathLike | None, dataset_id: str) -> str:
     if scratch_dir is not None:
         os.makedirs(scratch_dir, exist_ok=True)
-    prefix = "udac-" + dataset_id.replace("/", "_") + "-"
+    remove_stale_scratch(scratch_dir)
+    prefix = f"{_SCRATCH_PREFIX}{os.getpid()}-" + dataset_id.replace("/", "_") + "-"
     return tempfile.mkdtemp(prefix=prefix, dir=scratch_dir)
+
+
+def _scratch_full_error(folder: str, needed: int, free: int | None) -> OSError:
+    have = "" if free is None else f", {free / 2**20:.1f} MiB free"
+    return OSError(
+        errno.ENOSPC,
+        f"Not enough space for the dataset's scratch copy in {os.path.dirname(folder)} "
+        f"({needed / 2**20:.1f} MiB needed{have}). Free some space, or point TMPDIR (or "
+        "scratch_dir=) to a disk with room.",
+    )
+
+
+def _reserve(folder: str, needed: int) -> None:
+    """Allocates the memory-mapped files' blocks now, so that a full disk is an error here
+    rather than a SIGBUS at the first write into a page the disk cannot hold."""
+    free = shutil.disk_usage(folder).free
+    if free < needed:
+        raise _scratch_full_error(folder, needed, free)
+    for parent, _, files in os.walk(folder):
+        for name in files:
+            path = os.path.join(parent, name)
+            size = os.path.getsize(path)
+            if size == 0 or not hasattr(os, "posix_fallocate"):
+                continue
+            fd = os.open(path, os.O_RDWR)
+            try:
+                os.posix_fallocate(fd, 0, size)
+            except OSError as err:
+                if err.errno in (errno.ENOSPC, errno.EDQUOT):
+                    raise _scratch_full_error(folder, needed, None) from err
+                if err.errno not in (errno.EOPNOTSUPP, errno.EINVAL, errno.ENOSYS):
+                    raise
+            finally:
+                os.close(fd)
+
+
+def _warn_far_actions(dataset_id: str, actions: torch.Tensor, space: gym.Space) -> None:
+    low = torch.as_tensor(np.asarray(space.low, dtype=np.float32)).reshape(-1)
+    high = torch.as_tensor(np.asarray(space.high, dtype=np.float32)).reshape(-1)
+    if not (torch.isfinite(low).all() and torch.isfinite(high).all()):
+        return
+    slack = ACTION_TOLERANCE * (high - low)
+    flat = actions.reshape(len(actions), -1)
+    far = (flat < low - slack) | (flat > high + slack)
+    count = int(far.any(-1).sum())
+    if count:
+        excess = torch.maximum(low - flat, flat - high).max()
+        warnings.warn(
+            f"Minari dataset {dataset_id!r}: {count} of {len(flat)} actions lie more than "
+            f"{ACTION_TOLERANCE:.0%} of the action space's width outside it (up to "
+            f"{float(excess):.3g} beyond a bound); the policy's actions are clipped to the space, "
+            "so check the dataset's actions or its action space.",
+            stacklevel=3,
+        )
 
 
 def minari_to_tensordict(
@@ -150,8 +245,10 @@ def minari_to_tensordict(
     Keyword Args:
         root: datasets root (default ``$MINARI_DATASETS_PATH`` or ``~/.minari/datasets``).
         scratch_dir: parent folder of the memory-mapped copy (default: the system temporary
-            folder). The copy lives in a fresh sub-folder that is deleted when the returned
-            TensorDict is garbage collected.
+            folder). The copy lives in a fresh sub-folder ``udac-<pid>-...`` that is deleted
+            when the returned TensorDict is garbage collected or the process exits; folders
+            left by processes that died without cleaning up (``kill -9``) are removed first.
+            Its disk space is reserved up front: a full disk is an ``OSError`` that says so.
         info_keys: Minari info entries copied to ``("next", key)`` when the dataset has them
             (bool infos stay bool, others become float32), each ``[N, 1]``.
 
@@ -166,6 +263,10 @@ def minari_to_tensordict(
         FileNotFoundError: the dataset is not stored locally (it names ``udac collect``).
         ValueError: the data hold NaN or inf values (the message names each field and count),
             or the episodes are inconsistent with the metadata.
+        OSError: the scratch folder's disk has no room for the copy.
+
+    Warns:
+        UserWarning: when actions lie far outside the dataset's (bounded) action space.
     """
     if not dataset_exists(dataset_id, root):
         raise _missing_dataset_error(dataset_id, root)
@@ -205,6 +306,12 @@ def minari_to_tensordict(
     prefix = _make_scratch(scratch_dir, dataset_id)
     try:
         td = layout.memmap_like(prefix)
+        _reserve(prefix, int(layout.bytes()))
+    except OSError as err:
+        shutil.rmtree(prefix, ignore_errors=True)
+        if err.errno in (errno.ENOSPC, errno.EDQUOT) and "scratch copy" not in str(err):
+            raise _scratch_full_error(prefix, int(layout.bytes()), None) from err
+        raise
     except BaseException:
         shutil.rmtree(prefix, ignore_errors=True)
         raise
@@ -266,6 +373,7 @@ def minari_to_tensordict(
             f"Minari dataset {dataset_id!r} contains non-finite (NaN or inf) values "
             f"({detail}); clean the dataset or rebuild it."
         )
+    _warn_far_actions(dataset_id, td["action"], dataset.action_space)
     return td
 
 

@@ -9,11 +9,14 @@ so that it loads without unpickling arbitrary objects:
 * ``"optimizers"``: one ``state_dict`` per optimiser;
 * ``"sampler"``: the replay buffer sampler's ``state_dict`` (and the buffer's generator state);
 * ``"rng"``: torch, NumPy and Python random states, as tensors and plain numbers;
-* ``"config"``: the run's configuration (plain types), and ``"extra"``: anything else.
+* ``"config"``: the run's configuration (plain types), and ``"extra"``: anything else;
+* ``"sha256"``: :func:`payload_digest` of all of the above, checked by :func:`load_checkpoint`,
+  so that a flipped bit in a weight (which ``torch.load`` reads without complaint) is refused.
 """
 
 from __future__ import annotations
 
+import hashlib
 import os
 import pickle
 import random
@@ -35,12 +38,16 @@ __all__ = [
     "check_state_dict_matches",
     "get_rng_state",
     "load_checkpoint",
+    "payload_digest",
     "save_checkpoint",
     "set_rng_state",
 ]
 
 CHECKPOINT_FORMAT = "torchrl_udac.checkpoint"
-CHECKPOINT_VERSION = 1
+#: Version 2 adds the ``"sha256"`` digest; version 1 files (no digest) are still read.
+CHECKPOINT_VERSION = 2
+_READABLE_VERSIONS = (1, 2)
+_DIGEST_KEY = "sha256"
 
 
 class CheckpointError(ValueError):
@@ -98,6 +105,40 @@ def set_rng_state(state: Mapping[str, Any]) -> None:
         torch.cuda.set_rng_state_all(state["cuda"])
 
 
+def _hash_into(h: Any, obj: Any, path: str) -> None:
+    if isinstance(obj, torch.Tensor):
+        t = obj.detach().to("cpu").contiguous().reshape(-1)
+        h.update(f"{path}:tensor:{obj.dtype}:{tuple(obj.shape)}:".encode())
+        h.update(t.view(torch.uint8).numpy().tobytes() if t.numel() else b"")
+    elif isinstance(obj, Mapping):
+        h.update(f"{path}:dict:{len(obj)}:".encode())
+        for key in sorted(obj, key=repr):
+            _hash_into(h, obj[key], f"{path}/{key!r}")
+    elif isinstance(obj, list | tuple):
+        h.update(f"{path}:seq:{len(obj)}:".encode())
+        for i, value in enumerate(obj):
+            _hash_into(h, value, f"{path}/{i}")
+    else:
+        h.update(f"{path}:{type(obj).__name__}:{obj!r};".encode())
+
+
+def payload_digest(payload: Mapping[str, Any]) -> str:
+    """SHA-256 of a checkpoint's contents, its ``"sha256"`` entry left out: every tensor's
+    dtype, shape and bytes (on the CPU, so the device it was loaded to plays no part) and every
+    other value's ``repr``, each under its path, mappings by sorted key.
+
+    Examples:
+        >>> a = {"w": torch.ones(2), "step": 3}
+        >>> payload_digest(a) == payload_digest({"step": 3, "w": torch.ones(2)})
+        True
+        >>> payload_digest(a) == payload_digest({"w": torch.tensor([1.0, 1.5]), "step": 3})
+        False
+    """
+    h = hashlib.sha256()
+    _hash_into(h, {k: v for k, v in payload.items() if k != _DIGEST_KEY}, "")
+    return h.hexdigest()
+
+
 def save_checkpoint(
     path: str | os.PathLike,
     *,
@@ -135,15 +176,20 @@ def save_checkpoint(
         "config": dict(config or {}),
         "extra": dict(extra or {}),
     }
+    payload[_DIGEST_KEY] = payload_digest(payload)
     return atomic_torch_save(payload, path)
 
 
 def load_checkpoint(path: str | os.PathLike, map_location: str | torch.device = "cpu") -> dict:
     """Reads a checkpoint written by :func:`save_checkpoint` (``weights_only=True``).
 
+    The contents are checked against the digest the file records (:func:`payload_digest`);
+    files of version 1, written before checkpoints carried one, are read unchecked.
+
     Raises:
         FileNotFoundError: when ``path`` does not exist.
-        CheckpointError: when the file is corrupt, truncated or not a checkpoint of this package.
+        CheckpointError: when the file is corrupt, truncated or not a checkpoint of this package,
+            or when its contents differ from the digest it records.
     """
     path = Path(path)
     if not path.is_file():
@@ -161,11 +207,21 @@ def load_checkpoint(path: str | os.PathLike, map_location: str | torch.device = 
             f"{path} is a torch file but not a torchrl_udac checkpoint (no "
             f"format={CHECKPOINT_FORMAT!r} entry)."
         )
-    if payload.get("version") != CHECKPOINT_VERSION:
+    version = payload.get("version")
+    if version not in _READABLE_VERSIONS:
         raise CheckpointError(
-            f"{path} has checkpoint version {payload.get('version')}; this version of "
-            f"torchrl_udac reads version {CHECKPOINT_VERSION}."
+            f"{path} has checkpoint version {version}; this version of torchrl_udac reads "
+            f"versions {', '.join(map(str, _READABLE_VERSIONS))}."
         )
+    if version >= 2:
+        recorded = payload.get(_DIGEST_KEY)
+        actual = payload_digest(payload)
+        if recorded != actual:
+            raise CheckpointError(
+                f"Checkpoint {path} is damaged: its contents have digest {actual}, but it "
+                f"records {recorded} (a changed byte on disk or in a copy). Restore it from a "
+                "copy, or delete it and restart the run."
+            )
     return payload
 
 
