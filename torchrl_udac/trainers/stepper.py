@@ -34,8 +34,8 @@ def clip_gradients(parameters: list[nn.Parameter], max_norm: float | None) -> to
 
 
 _NON_FINITE_HINT = (
-    "Its optimiser did not step on it. Look for extreme values in the batch (rewards, observations), "
-    "or lower the learning rates or clip the gradients (clip_grad_norm)."
+    "Its optimiser did not step on it. Look for extreme values in the batch (rewards, "
+    "observations), or lower the learning rates or clip the gradients (clip_grad_norm)."
 )
 
 
