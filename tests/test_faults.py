@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import os
 import signal
+import socket
 import subprocess
 import sys
 import time
@@ -365,15 +366,17 @@ def test_scratch_copies_of_dead_processes_are_removed(datasets_root, tmp_path):
     scratch = tmp_path / "scratch"
     dead = subprocess.Popen([sys.executable, "-c", "pass"])
     dead.wait()
-    stale = scratch / f"udac-{dead.pid}-left-by-a-kill"
-    live = scratch / f"udac-{os.getppid()}-another-run"
+    host = socket.gethostname()
+    stale = scratch / f"udac-{dead.pid}@{host}@left-by-a-kill"
+    live = scratch / f"udac-{os.getppid()}@{host}@another-run"
+    elsewhere = scratch / f"udac-{dead.pid}@another-{host}@another-machine"
     other = scratch / "unrelated"
-    for folder in (stale, live, other):
+    for folder in (stale, live, elsewhere, other):
         folder.mkdir(parents=True)
     buffer = load_minari_buffer(DATASET_ID, root=datasets_root, scratch_dir=scratch)
-    assert not stale.exists() and live.exists() and other.exists()
+    assert not stale.exists() and live.exists() and elsewhere.exists() and other.exists()
     assert len(buffer) > 0
-    own = [p for p in scratch.iterdir() if p.name.startswith(f"udac-{os.getpid()}-")]
+    own = [p for p in scratch.iterdir() if p.name.startswith(f"udac-{os.getpid()}@{host}@")]
     assert len(own) == 1
     del buffer
     import gc

@@ -16,6 +16,7 @@ from __future__ import annotations
 import errno
 import os
 import shutil
+import socket
 import tempfile
 import warnings
 import weakref
@@ -146,23 +147,31 @@ def _pid_alive(pid: int) -> bool:
     return True
 
 
+def _scratch_owner() -> str:
+    """``<pid>@<host>@``: whose scratch copy a folder is (the host keeps machines that share a
+    temporary folder apart)."""
+    return f"{os.getpid()}@{socket.gethostname().replace('@', '_')}@"
+
+
 def remove_stale_scratch(scratch_dir: str | os.PathLike | None = None) -> list[str]:
-    """Removes the scratch copies (``udac-<pid>-...`` folders) that processes no longer alive
-    left in ``scratch_dir`` (default: the system temporary folder), e.g. after a ``kill -9``;
-    returns the removed paths. Copies of live processes and other files are left alone.
+    """Removes the scratch copies (``udac-<pid>@<host>@...`` folders) that processes of this
+    host no longer alive left in ``scratch_dir`` (default: the system temporary folder), e.g.
+    after a ``kill -9``; returns the removed paths. Copies of live processes or of other hosts,
+    and other files, are left alone.
     """
     parent = tempfile.gettempdir() if scratch_dir is None else os.fspath(scratch_dir)
+    host = _scratch_owner().split("@")[1]
     removed = []
     try:
         names = os.listdir(parent)
     except OSError:
         return removed
     for name in names:
-        if not name.startswith(_SCRATCH_PREFIX):
+        parts = name[len(_SCRATCH_PREFIX) :].split("@", 2)
+        if not name.startswith(_SCRATCH_PREFIX) or len(parts) != 3 or parts[1] != host:
             continue
-        pid = name[len(_SCRATCH_PREFIX) :].split("-", 1)[0]
         path = os.path.join(parent, name)
-        if pid.isdigit() and not _pid_alive(int(pid)) and os.path.isdir(path):
+        if parts[0].isdigit() and not _pid_alive(int(parts[0])) and os.path.isdir(path):
             shutil.rmtree(path, ignore_errors=True)
             removed.append(path)
     return removed
@@ -172,7 +181,7 @@ def _make_scratch(scratch_dir: str | os.PathLike | None, dataset_id: str) -> str
     if scratch_dir is not None:
         os.makedirs(scratch_dir, exist_ok=True)
     remove_stale_scratch(scratch_dir)
-    prefix = f"{_SCRATCH_PREFIX}{os.getpid()}-" + dataset_id.replace("/", "_") + "-"
+    prefix = _SCRATCH_PREFIX + _scratch_owner() + dataset_id.replace("/", "_") + "-"
     return tempfile.mkdtemp(prefix=prefix, dir=scratch_dir)
 
 
@@ -245,7 +254,7 @@ def minari_to_tensordict(
     Keyword Args:
         root: datasets root (default ``$MINARI_DATASETS_PATH`` or ``~/.minari/datasets``).
         scratch_dir: parent folder of the memory-mapped copy (default: the system temporary
-            folder). The copy lives in a fresh sub-folder ``udac-<pid>-...`` that is deleted
+            folder). The copy lives in a fresh sub-folder ``udac-<pid>@<host>@...`` that is deleted
             when the returned TensorDict is garbage collected or the process exits; folders
             left by processes that died without cleaning up (``kill -9``) are removed first.
             Its disk space is reserved up front: a full disk is an ``OSError`` that says so.
