@@ -13,8 +13,16 @@ batch 256, Adam and ``SoftUpdate``:
   ``torch.nn.Mish``, as a TorchRL user's would; the same update with this package's faster
   :class:`~torchrl_udac.modules.Mish` is printed beside it.
 
-The script also prints a per-part breakdown of one UDAC update and the policy latency (one
-observation, and a batch of 256) under TorchRL's deterministic exploration.
+The script also prints a per-part breakdown of one UDAC update, the policy latency (one
+observation, and a batch of 256) under TorchRL's deterministic exploration, and the roofline:
+each update's matrix FLOPs (``torch.utils.flop_counter``, forward and backward), this machine's
+fp32 matrix-multiply rate measured in the same run (at the update's two dominant shapes, the
+critic's ``[2, 8192, 64] x [2, 64, 64]`` batched product and the 256-wide MLPs'
+``[256, 256] x [256, 256]``, and at ``1024^3``), and how far each update is from the time its
+FLOPs take at the best of those rates.
+
+``TORCHRL_UDAC_STRAIGHTFORWARD=1`` runs UDAC's straightforward reference step instead of the
+fast one (see :mod:`torchrl_udac.fast_path`).
 
 Usage::
 
@@ -36,6 +44,8 @@ import torch
 from tensordict import TensorDict
 from tensordict.nn import TensorDictModule, TensorDictSequential
 from torch import nn
+from torch.utils._python_dispatch import TorchDispatchMode
+from torch.utils.flop_counter import flop_registry
 from torchrl.data import Bounded
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.objectives import SoftUpdate, TD3BCLoss
@@ -175,6 +185,51 @@ def breakdown(loss, stepper, batch, args, device) -> dict[str, float]:
     return {name: 1000 * median_time(fn, args, device) for name, fn in parts.items()}
 
 
+class _FlopCount(TorchDispatchMode):
+    """Sums the FLOPs of every operator that ``torch.utils.flop_counter`` has a formula for
+    (matrix products, convolutions), forward and backward. ``FlopCounterMode`` itself cannot be
+    used here: its module tracker asks TensorDict modules for a truth value."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.flops = 0
+
+    def __torch_dispatch__(self, func, types, args=(), kwargs=None):
+        kwargs = kwargs or {}
+        out = func(*args, **kwargs)
+        packet = func._overloadpacket
+        if packet in flop_registry:
+            shapes = torch.utils._pytree.tree_map(
+                lambda x: x.shape if isinstance(x, torch.Tensor) else x, (args, kwargs, out)
+            )
+            self.flops += flop_registry[packet](*shapes[0], **shapes[1], out_val=shapes[2])
+        return out
+
+
+def update_flops(step: Callable[[], object]) -> float:
+    """Matrix FLOPs of one call of ``step`` (forward and backward), as PyTorch counts them."""
+    with _FlopCount() as counter:
+        step()
+    return float(counter.flops)
+
+
+def matmul_rates(args, device) -> dict[str, float]:
+    """This machine's fp32 matrix-multiply rate (GFLOP/s) at the update's dominant shapes."""
+    shapes = {
+        "critic bmm [2,8192,64]x[2,64,64]": ((2, 8192, 64), (2, 64, 64)),
+        "MLP mm [256,256]x[256,256]": ((256, 256), (256, 256)),
+        "square mm 1024^3": ((1024, 1024), (1024, 1024)),
+    }
+    rates = {}
+    for name, (a_shape, b_shape) in shapes.items():
+        a = torch.randn(a_shape, device=device)
+        b = torch.randn(b_shape, device=device)
+        flops = 2 * a.numel() * b_shape[-1]
+        seconds = median_time(lambda a=a, b=b: torch.matmul(a, b), args, device)
+        rates[name] = flops / seconds / 1e9
+    return rates
+
+
 def policy_latency(actor, args, device) -> dict[str, float]:
     actor.eval()
     out = {}
@@ -236,6 +291,25 @@ def main(argv=None) -> None:
     for name, rate in rates.items():
         if name.startswith("UDAC") or "package's Mish" in name:
             print(f"  ratio {name} / TD3+BC: {rate / base:.3f}")
+
+    print("\nroofline (fp32 matrix FLOPs of one update against this machine's matmul rate):")
+    rates_gflops = matmul_rates(args, device)
+    for name, rate in rates_gflops.items():
+        print(f"  matmul rate, {name:<34s} {rate:8.1f} GFLOP/s")
+    best = max(rates_gflops.values())
+    counted = {"TD3+BC (TorchRL TD3BCLoss)": update_flops(lambda: td3bc_step(*td3bc, batch))}
+    for w in (0.0, 1.0):
+        _, _, counted_stepper = build_udac(device, w, args.critic_hidden)
+        counted[f"UDAC, guidance w={w:g}"] = update_flops(
+            lambda s=counted_stepper: s.step(None, batch)
+        )
+    for name, flops in counted.items():
+        floor_ms = 1000 * flops / (best * 1e9)
+        actual_ms = 1000 / rates[name]
+        print(
+            f"  {name:<30s} {flops / 1e9:6.2f} GFLOP  floor {floor_ms:6.1f} ms  "
+            f"measured {actual_ms:6.1f} ms  ({actual_ms / floor_ms:4.1f}x the floor)"
+        )
 
     actor, loss, stepper = udac_parts
     if not args.no_breakdown:

@@ -3,15 +3,16 @@
 PyTorch's CPU kernel for ``torch.nn.functional.mish`` evaluates a softplus and a tanh per element;
 UDAC's critic applies Mish to every (sample, quantile level) pair and its diffusion chain to every
 reverse step, so the activation was a large share of an update. With ``s = sigmoid(x)`` and
-``q = (1 - s)^2 = sigmoid(-x)^2``,
+``b = 1 - s = sigmoid(-x)``,
 
-    tanh(softplus(x)) = ((1 + e^x)^2 - 1) / ((1 + e^x)^2 + 1) = 2 / (1 + q) - 1,
+    tanh(softplus(x)) = ((1 + e^x)^2 - 1) / ((1 + e^x)^2 + 1) = (1 - b^2) / (1 + b^2),
 
-one transcendental function and in-place arithmetic on a single buffer. The gradient reuses ``s``
-and ``t = tanh(softplus(x))``: ``d/dx mish(x) = t + x s (1 - t^2)``, recomputed with
-differentiable operations when a second derivative is asked for. Values agree with PyTorch's to
-float32 rounding (absolute error below ``1e-6 max(1, |x|)``). Only CPU tensors take this path: on
-a GPU, PyTorch's fused kernel is already cheap.
+and ``1 - b^2 = s (1 + b)`` is formed without cancellation, so one transcendental function and a
+few elementwise passes give it. The gradient reuses ``s`` and ``t = tanh(softplus(x))``:
+``d/dx mish(x) = t + x s (1 - t^2)``, recomputed with differentiable operations when a second
+derivative is asked for. Values agree with PyTorch's to float32 rounding (absolute error below
+``1e-6 max(1, |x|)``). Only CPU tensors take this path: on a GPU, PyTorch's fused kernel is
+already cheap.
 """
 
 from __future__ import annotations
@@ -23,10 +24,10 @@ from torch.nn import functional as F
 __all__ = ["Mish", "mish"]
 
 
-def _tanh_softplus_(s: torch.Tensor) -> torch.Tensor:
-    """``tanh(softplus(x))`` from ``s = sigmoid(x)``, overwriting ``s``."""
-    u = s.sub_(1.0)
-    return u.mul_(u).add_(1.0).reciprocal_().mul_(2.0).sub_(1.0)
+def _tanh_softplus(s: torch.Tensor) -> torch.Tensor:
+    """``tanh(softplus(x))`` from ``s = sigmoid(x)``, as ``(1 - b^2) / (1 + b^2)``, ``b = 1 - s``."""
+    numerator = torch.addcmul(s, s, torch.rsub(s, 1.0))  # s (2 - s) = 1 - b^2
+    return numerator.div_(torch.rsub(numerator, 2.0))  # 1 + b^2 = 2 - (1 - b^2)
 
 
 class _MishFunction(torch.autograd.Function):
@@ -35,7 +36,7 @@ class _MishFunction(torch.autograd.Function):
     @staticmethod
     def forward(x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         s = torch.sigmoid(x)
-        t = _tanh_softplus_(s.clone())
+        t = _tanh_softplus(s)
         return x * t, s, t
 
     @staticmethod
@@ -56,19 +57,21 @@ class _MishFunction(torch.autograd.Function):
             s = torch.sigmoid(x)
             t = torch.tanh(F.softplus(x))
             return grad * (t + x * s * (1 - t * t))
-        return torch.mul(t, t).neg_().add_(1.0).mul_(s).mul_(x).add_(t).mul_(grad)
+        slope = torch.addcmul(s, s * t, t, value=-1.0)  # s (1 - t^2)
+        return torch.addcmul(t, x, slope).mul_(grad)
 
 
-#: below these many elements PyTorch's single kernel beats the few in-place passes (their launch
-#: cost), without and with autograd (which adds a saved buffer and a backward pass)
+#: below these many elements PyTorch's single kernel beats the few elementwise passes (their
+#: launch cost), without and with autograd (which adds saved buffers and a backward pass); at
+#: ``[256, 256]``, the 256-wide networks' activations, the passes take half PyTorch's time
 SMALL_TENSOR = 8192
-SMALL_TENSOR_GRAD = 131072
+SMALL_TENSOR_GRAD = 16384
 
 
 def mish(x: torch.Tensor) -> torch.Tensor:
     """Mish of ``x``, equal to :func:`torch.nn.functional.mish` up to float rounding.
 
-    With autograd off it works in place on one buffer and saves nothing for a backward pass.
+    With autograd off it saves nothing for a backward pass.
     Tensors off the CPU, and tensors of fewer than ``SMALL_TENSOR`` elements
     (``SMALL_TENSOR_GRAD`` with autograd on), go to PyTorch's kernel.
 
@@ -85,7 +88,7 @@ def mish(x: torch.Tensor) -> torch.Tensor:
         return _MishFunction.apply(x)[0]
     if x.numel() < SMALL_TENSOR:
         return F.mish(x)
-    return _tanh_softplus_(torch.sigmoid(x)).mul_(x)
+    return _tanh_softplus(torch.sigmoid(x)).mul_(x)
 
 
 class Mish(nn.Module):

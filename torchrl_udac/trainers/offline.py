@@ -96,6 +96,10 @@ def _scalars(metrics: TensorDictBase | Mapping[str, Any]) -> dict[str, float]:
     return out
 
 
+#: steps between two refreshes of the progress bar's losses when no training record is logged
+_PROGRESS_INTERVAL = 10
+
+
 class OfflineTrainer:
     """Trains UDAC offline from a replay buffer, with evaluation, logging and checkpoints.
 
@@ -242,7 +246,6 @@ class OfflineTrainer:
         self.extra = dict(extra or {})
         self.progress_bar = progress_bar
         self.on_evaluation = on_evaluation
-        self.last_metrics: dict[str, float] = {}
         self.evaluations: list[dict[str, float]] = []
         self.wall_time = 0.0
         self._pbar = None
@@ -253,6 +256,11 @@ class OfflineTrainer:
     def step(self) -> int:
         """Gradient steps done."""
         return self.stepper.steps_done
+
+    @property
+    def last_metrics(self) -> dict[str, float]:
+        """The scalar metrics of the latest gradient step (losses, gradient norms, diagnostics)."""
+        return _scalars(self.stepper.last_output)
 
     @property
     def policy(self):
@@ -353,8 +361,12 @@ class OfflineTrainer:
 
     def _after_step(self) -> None:
         step = self.step
-        metrics = _scalars(self.stepper.last_output)
-        self.last_metrics = metrics
+        # the step's metrics stay on the device until a record or the progress bar reads them:
+        # a float() of each one per step would wait for the device at every step on a GPU
+        shown_every = self.log_interval or _PROGRESS_INTERVAL
+        metrics = None
+        if step % shown_every == 0 or step == self.total_steps:
+            metrics = _scalars(self.stepper.last_output)
         if self.logger is not None and self.log_interval and step % self.log_interval == 0:
             for key, value in metrics.items():
                 self.logger.log_scalar(f"train/{key}", value, step=step)
@@ -375,6 +387,7 @@ class OfflineTrainer:
             self.save()
         if self._pbar is not None:
             self._pbar.update(1)
+        if self._pbar is not None and metrics is not None:
             shown = {
                 k.removeprefix("loss_"): f"{v:.3g}"
                 for k, v in metrics.items()
@@ -423,6 +436,6 @@ class OfflineTrainer:
             "step": self.step,
             "wall_time": self.wall_time,
             "updates_per_second": remaining / self.wall_time if self.wall_time > 0 else 0.0,
-            "metrics": dict(self.last_metrics),
+            "metrics": self.last_metrics,
             "evaluations": list(self.evaluations),
         }
