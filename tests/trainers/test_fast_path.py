@@ -5,12 +5,11 @@ from __future__ import annotations
 import pytest
 import torch
 
+from tests.trainers.trainer_helpers import tiny_dataset, tiny_udac
 from torchrl_udac import fast_path
 from torchrl_udac.objectives import fused_quantile_huber_loss, quantile_huber_loss
 from torchrl_udac.trainers import seed_everything
 from torchrl_udac.trainers.stepper import UDACStepper, make_adam
-
-from tests.trainers.trainer_helpers import tiny_dataset, tiny_udac
 
 #: float32 tolerance of the comparison: sums in another order, Adam's fused kernel
 RTOL, ATOL = 1e-4, 1e-6
