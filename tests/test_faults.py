@@ -94,6 +94,20 @@ def test_check_finite_names_the_entries_and_the_step():
     assert not check_due(0, 0)
 
 
+def test_check_finite_finds_each_bad_tensor_among_mixed_dtypes_and_keeps_huge_finite_ones():
+    tensors = {
+        "huge": torch.full((4,), 3e38),  # finite, but its sum or norm overflows float32
+        "nan64": torch.tensor([0.0, float("nan")], dtype=torch.float64),
+        "fine": torch.ones(3),
+        "inf": torch.tensor([float("-inf")]).expand(5),
+        "fine64": torch.zeros(2, dtype=torch.float64),
+    }
+    with pytest.raises(NonFiniteError) as info:
+        check_finite(tensors, step=1, what="parameter")
+    assert info.value.names == ["nan64", "inf"]
+    check_finite({k: tensors[k] for k in ("huge", "fine", "fine64")}, step=1, what="parameter")
+
+
 def test_a_nan_reward_stops_the_udac_step_before_any_parameter_changes():
     _, _, loss = tiny_udac()
     stepper = UDACStepper(loss)

@@ -81,6 +81,26 @@ def _describe(value: torch.Tensor) -> str:
     return f"{bad} of {value.numel()} values non-finite"
 
 
+def _finite_flags(tensors: list[torch.Tensor]) -> torch.Tensor:
+    """One boolean per tensor: whether all its values are finite. ``0 * x`` is 0 for a finite
+    ``x`` and NaN for a NaN or an infinity, and the norm of a tensor of zeros and NaNs is 0 or
+    NaN, so two ``foreach`` passes decide every tensor at once, with no overflow of large finite
+    values (a plain sum or norm of ``x`` could overflow to infinity)."""
+    groups: dict[tuple[torch.device, torch.dtype], list[int]] = {}
+    for index, tensor in enumerate(tensors):
+        groups.setdefault((tensor.device, tensor.dtype), []).append(index)
+    order: list[int] = []
+    parts = []
+    for indices in groups.values():
+        zeros = torch._foreach_mul([tensors[i] for i in indices], 0.0)
+        parts.append(torch.isfinite(torch.stack(torch._foreach_norm(zeros))).to(tensors[0].device))
+        order += indices
+    flags = torch.cat(parts)
+    if order != sorted(order):
+        flags = flags[torch.as_tensor(order).argsort().to(flags.device)]
+    return flags
+
+
 def check_finite(
     tensors: Mapping[str, torch.Tensor],
     *,
@@ -113,7 +133,7 @@ def check_finite(
     items = [(name, t) for name, t in tensors.items() if t.is_floating_point() and t.numel()]
     if not items:
         return
-    flags = torch.stack([torch.isfinite(t).all() for _, t in items])
+    flags = _finite_flags([t.detach() for _, t in items])
     if bool(flags.all()):
         return
     bad = [(name, t) for (name, t), ok in zip(items, flags.tolist(), strict=True) if not ok]
