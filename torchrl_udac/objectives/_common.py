@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+import copy
+
 import torch
 from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
-from tensordict.utils import NestedKey, unravel_key
+from tensordict.utils import NestedKey, unravel_key, unravel_key_list
+from torch import nn
 from torchrl.objectives.utils import ValueEstimators
 
 from torchrl_udac.objectives.functional import REDUCTIONS, quantile_huber_loss
@@ -65,8 +68,136 @@ class CarriesItsNetworks:
         return out
 
 
-def check_reduction(reduction: str) -> str:
-    """Validates a loss's ``reduction`` at construction."""
+DEFAULT_REDUCTION = "mean"
+
+
+class TorchRLConventions:
+    """What TorchRL's own losses do beside computing the loss, for losses whose networks share
+    their parameters with the loss (UDAC's losses call their networks' methods directly; see
+    :class:`CarriesItsNetworks`). A mixin placed before :class:`~torchrl.objectives.LossModule`;
+    ``_carried_networks`` names the networks given to ``convert_to_functional``.
+
+    - ``copy.deepcopy(loss)`` gives a loss that trains: the copied networks and the copy's
+      registered ``<name>_params`` are the same tensors again (as in the original, and across
+      the losses of :class:`~torchrl_udac.objectives.UDACLoss`), and parameters a target shares
+      with its live network stay shared.
+    - ``reset_parameters_recursive()`` re-initialises every network of the loss (each module's
+      own ``reset_parameters``) and sets each target to its live copy, as at construction.
+    - ``select_out_keys`` works on ``out_keys`` that depend on the configuration (``_out_keys``
+      gives the full list).
+    - ``set_vmap_randomness`` is accepted and kept in ``vmap_randomness``; the losses call no
+      ``vmap`` of their own (the twin critics are one batched module), so there is nothing to
+      rebuild. It defaults to ``"different"``: the losses draw quantile levels, diffusion noise and
+      behaviour samples.
+    - Reductions honour the validity masks TorchRL writes (``("collector", "mask")``, see
+      ``loss_mask_key``) and, when the input holds ``priority_weight`` (a sample of a prioritized
+      replay buffer), its importance weights (``use_prioritized_weights``).
+    """
+
+    _carried_networks: tuple[str, ...] = ()
+    _vmap_randomness = "different"
+
+    # ----------------------------------------------------------------------------- deep copies
+
+    def __deepcopy__(self, memo):
+        cls = type(self)
+        new = cls.__new__(cls)
+        memo[id(self)] = new
+        state = self.__dict__
+        # Copy the networks first; the copy's registered parameters are then the copied
+        # networks' own, wherever the original's are referenced (sub-losses included).
+        for name in self._carried_networks:
+            network = state.get(name)
+            params = state["_modules"].get(f"{name}_params")
+            if network is None or params is None:
+                continue
+            copied = copy.deepcopy(network, memo)
+            if id(params) not in memo:
+                memo[id(params)] = TensorDict.from_module(copied, as_module=True)
+        for key, value in state.items():
+            if not key.startswith("_cache"):
+                new.__dict__[key] = copy.deepcopy(value, memo)
+        new._tie_shared_parameters()
+        return new
+
+    def _tie_shared_parameters(self) -> None:
+        """Re-establishes storage a target shares with its live network (after a copy or cast)."""
+
+    # ------------------------------------------------------------------------------ resetting
+
+    def _own_networks(self) -> list[nn.Module]:
+        return [self.__dict__[n] for n in self._carried_networks if n in self.__dict__]
+
+    def _target_pairs(self) -> list[tuple[TensorDictBase, TensorDictBase]]:
+        """``(live, target)`` parameters of each network that has a target."""
+        pairs = []
+        for name in self._carried_networks:
+            target = self._modules.get(f"target_{name}_params")
+            if target is not None:
+                pairs.append((self._modules[f"{name}_params"], target))
+        return pairs
+
+    def reset_parameters_recursive(self) -> None:
+        """Re-initialises every network of the loss, then sets each target to its live copy."""
+        reset_networks(self._own_networks())
+        for live, target in self._target_pairs():
+            target.data.update_(live.data)
+
+    # -------------------------------------------------------------------------------- out_keys
+
+    @property
+    def _out_keys(self) -> list[NestedKey]:
+        raise NotImplementedError
+
+    @property
+    def out_keys(self) -> list[NestedKey]:
+        selected = self.__dict__.get("_out_keys_apparent")
+        return list(selected) if selected is not None else list(self._out_keys)
+
+    @out_keys.setter
+    def out_keys(self, value) -> None:
+        value = unravel_key_list(list(value))
+        if value == unravel_key_list(list(self._out_keys)):
+            self.__dict__.pop("_out_keys_apparent", None)
+        else:
+            self.__dict__["_out_keys_apparent"] = value
+
+    # ------------------------------------------------------------------------------------ vmap
+
+    def _make_vmap(self) -> None:
+        """Nothing to rebuild: the losses call no ``vmap`` of their own."""
+
+    # ------------------------------------------------------------------------------ reduction
+
+    def _reduce(self, loss: torch.Tensor, tensordict: TensorDictBase) -> torch.Tensor:
+        """``loss`` reduced by ``self.reduction`` over the input's valid samples, weighted by
+        its importance weights when it holds them."""
+        weights = None
+        if self.use_prioritized_weights in (True, "auto"):
+            weights = tensordict.get(self.tensor_keys.priority_weight, None)
+            if weights is not None:
+                weights = weights.reshape(loss.shape).to(loss.dtype)
+        return self._reduce_loss(loss, tensordict, weights=weights)
+
+
+def reset_networks(networks) -> None:
+    """Calls ``reset_parameters`` once on every distinct module of ``networks``."""
+    seen = set()
+    for network in networks:
+        for module in network.modules():
+            if id(module) in seen:
+                continue
+            seen.add(id(module))
+            reset = getattr(module, "reset_parameters", None)
+            if callable(reset):
+                reset()
+
+
+def check_reduction(reduction: str | None) -> str:
+    """Validates a loss's ``reduction`` at construction; ``None`` is the default, ``"mean"``, as
+    TorchRL's losses read it."""
+    if reduction is None:
+        return DEFAULT_REDUCTION
     if reduction not in REDUCTIONS:
         raise ValueError(f"reduction must be one of {REDUCTIONS}, got {reduction!r}.")
     return reduction
@@ -131,18 +262,36 @@ class TD0QuantileTargets:
         ]
 
     def make_value_estimator(self, value_type: ValueEstimators | None = None, **hyperparams):
-        """Only TD(0) targets are supported for the distributional critic (``gamma=...``)."""
+        """Only TD(0) targets are supported for the distributional critic (``gamma=...``).
+
+        The targets are whole return distributions, one per sampled level, bootstrapped from
+        the target critics at the next state; TorchRL's multi-step estimators (TD(1),
+        TD(lambda), GAE, V-trace) combine scalar values along trajectories and do not apply.
+        Multi-step transitions are supported through ``steps_to_next_obs`` instead.
+        """
         value_type = ValueEstimators.TD0 if value_type is None else value_type
         if value_type != ValueEstimators.TD0:
             raise NotImplementedError(
                 f"{type(self).__name__} builds one-step (TD0) distributional targets; "
-                f"{value_type} is not supported."
+                f"{value_type} is not supported (use multi-step transitions through "
+                "steps_to_next_obs for n-step targets)."
             )
         gamma = hyperparams.pop("gamma", self.gamma)
         if hyperparams:
             raise TypeError(f"Unknown value-estimator hyperparameters {sorted(hyperparams)}.")
+        if not 0.0 <= gamma <= 1.0:
+            raise ValueError(f"gamma must lie in [0, 1], got {gamma}.")
         self.gamma = float(gamma)
         self.value_type = value_type
+        return self
+
+    def write_priority(self, tensordict: TensorDictBase, td_error: torch.Tensor) -> None:
+        """Writes the per-sample ``td_error`` under ``tensor_keys.priority`` into the input, for
+        ``TensorDictPrioritizedReplayBuffer.update_tensordict_priority``, when the input is a
+        sample of a prioritized buffer (it holds ``tensor_keys.priority_weight``). Other inputs
+        are left untouched."""
+        if tensordict.get(self.tensor_keys.priority_weight, None) is not None:
+            tensordict.set(self.tensor_keys.priority, td_error.detach())
 
     def next_transition(self, tensordict: TensorDictBase):
         """``(next observation, reward, terminated)``; ``done`` stands in for a missing

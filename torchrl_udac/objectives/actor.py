@@ -6,15 +6,16 @@ from dataclasses import dataclass
 
 import torch
 from tensordict import TensorDict, TensorDictBase, TensorDictParams
-from tensordict.nn import TensorDictModule
+from tensordict.nn import TensorDictModule, dispatch
 from tensordict.utils import NestedKey
 from torchrl.objectives.common import LossModule
-from torchrl.objectives.utils import _cache_values
+from torchrl.objectives.utils import ValueEstimators, _cache_values
 
 from torchrl_udac.distortions import DistortionLike, as_distortion, fixed_quantile_weights
 from torchrl_udac.modules.actor import PerturbationActor
 from torchrl_udac.objectives._common import (
     CarriesItsNetworks,
+    TorchRLConventions,
     check_reduction,
     evaluate_quantiles,
     get_key,
@@ -26,7 +27,7 @@ _ESTIMATORS = ("sample", "weights")
 _CRITIC_REDUCTIONS = ("min", "first")
 
 
-class DistortedActorLoss(CarriesItsNetworks, LossModule):
+class DistortedActorLoss(CarriesItsNetworks, TorchRLConventions, LossModule):
     """``-E_s[ D(Z(s, pi(s))) ]`` for a distortion risk measure ``D`` (UDAC, Chen et al.).
 
     From "Diffusion Policies for Risk-Averse Behavior Modeling in Offline Reinforcement Learning"
@@ -63,7 +64,14 @@ class DistortedActorLoss(CarriesItsNetworks, LossModule):
         behavior_grad (bool): let the loss flow into the diffusion model. Defaults to ``False``.
         perturbation_penalty (float): weight ``c >= 0`` of the penalty on ``xi``'s pre-``tanh``
             output. Defaults to 0 (none, as published).
-        reduction (str): ``"mean"`` (default), ``"sum"`` or ``"none"``.
+        reduction (str, optional): ``"mean"``, ``"sum"`` or ``"none"``; ``None`` (the default) is
+            ``"mean"``, as in TorchRL.
+
+    As TorchRL's losses, the loss can be called without a tensordict (``loss(observation=...)``
+    returns the tuple of its ``out_keys``), ignores the states ``("collector", "mask")`` marks
+    invalid, and weights a prioritized sample by its ``priority_weight``. It reads no value
+    estimate (the critic is evaluated at the policy's action, without targets), so
+    ``make_value_estimator`` is refused.
 
     Examples:
         >>> import torch
@@ -88,16 +96,19 @@ class DistortedActorLoss(CarriesItsNetworks, LossModule):
             action (NestedKey): the action fed to the critic. Defaults to ``"action"``.
             tau (NestedKey): the quantile levels fed to the critic. Defaults to ``"tau"``.
             quantiles (NestedKey): the critic's output. Defaults to ``"quantiles"``.
+            priority_weight (NestedKey): the importance weights of a prioritized sample.
+                Defaults to ``"priority_weight"``.
         """
 
         observation: NestedKey = "observation"
         action: NestedKey = "action"
         tau: NestedKey = "tau"
         quantiles: NestedKey = "quantiles"
+        priority_weight: NestedKey = "priority_weight"
 
     tensor_keys: _AcceptedKeys
     default_keys = _AcceptedKeys
-    out_keys = ["loss_actor", "distorted_value", "perturbation_size", "perturbation_preactivation"]
+    _out_keys = ["loss_actor", "distorted_value", "perturbation_size", "perturbation_preactivation"]
 
     _carried_networks = ("actor_network", "qvalue_network")
     actor_network: PerturbationActor
@@ -119,7 +130,7 @@ class DistortedActorLoss(CarriesItsNetworks, LossModule):
         critic_reduction: str = "min",
         behavior_grad: bool = False,
         perturbation_penalty: float = 0.0,
-        reduction: str = "mean",
+        reduction: str | None = None,
     ) -> None:
         super().__init__()
         if not perturbation_penalty >= 0.0:
@@ -152,6 +163,15 @@ class DistortedActorLoss(CarriesItsNetworks, LossModule):
     @property
     def in_keys(self):
         return [self.tensor_keys.observation]
+
+    def make_value_estimator(self, value_type: ValueEstimators | None = None, **hyperparams):
+        """Refused: the actor loss reads the critic at the policy's action and has no targets
+        to estimate."""
+        raise NotImplementedError(
+            f"{type(self).__name__} reads no value estimate (it evaluates the critic at the "
+            "policy's action, without targets); set the value estimator on the critic loss "
+            "(QuantileCriticLoss or UDACLoss), which supports TD0."
+        )
 
     @property
     @_cache_values
@@ -208,8 +228,9 @@ class DistortedActorLoss(CarriesItsNetworks, LossModule):
             "perturbation_size": (action - beta).detach().abs().mean(),
             "perturbation_preactivation": xi.detach().abs().mean(),
         }
-        return self._reduce_loss(loss, reduction=self.reduction), metadata
+        return self._reduce(loss, tensordict), metadata
 
+    @dispatch
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         loss, metadata = self.actor_loss(tensordict)
         return TensorDict({"loss_actor": loss, **metadata}, batch_size=[])

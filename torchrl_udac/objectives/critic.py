@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 import torch
 from tensordict import TensorDict, TensorDictBase, TensorDictParams
-from tensordict.nn import TensorDictModule
+from tensordict.nn import TensorDictModule, dispatch
 from tensordict.utils import NestedKey
 from torchrl.objectives.common import LossModule
 from torchrl.objectives.utils import ValueEstimators
@@ -16,6 +16,7 @@ from torchrl_udac.modules.actor import PerturbationActor
 from torchrl_udac.objectives._common import (
     CarriesItsNetworks,
     TD0QuantileTargets,
+    TorchRLConventions,
     check_reduction,
     evaluate_quantiles,
     get_key,
@@ -26,7 +27,7 @@ from torchrl_udac.objectives.functional import conservative_gap
 __all__ = ["QuantileCriticLoss"]
 
 
-class QuantileCriticLoss(CarriesItsNetworks, TD0QuantileTargets, LossModule):
+class QuantileCriticLoss(CarriesItsNetworks, TorchRLConventions, TD0QuantileTargets, LossModule):
     """Distributional TD loss of twin implicit quantile critics (UDAC, Chen et al.).
 
     From "Diffusion Policies for Risk-Averse Behavior Modeling in Offline Reinforcement Learning"
@@ -75,7 +76,8 @@ class QuantileCriticLoss(CarriesItsNetworks, TD0QuantileTargets, LossModule):
         num_target_quantiles (int): ``K``, levels of the target quantiles. Defaults to 32.
         kappa (float): Huber threshold. Defaults to 1.
         gamma (float): discount. Defaults to 0.99.
-        reduction (str): ``"mean"`` (default), ``"sum"`` or ``"none"`` (per sample).
+        reduction (str, optional): ``"mean"``, ``"sum"`` or ``"none"`` (per sample); ``None``
+            (the default) is ``"mean"``, as in TorchRL.
         conservative_weight (float): weight of the conservative term, in ``[0, 1)``. Defaults
             to 0 (none, as published).
         num_conservative_actions (int): uniform actions per sample in the conservative term
@@ -87,7 +89,21 @@ class QuantileCriticLoss(CarriesItsNetworks, TD0QuantileTargets, LossModule):
         conservative_temperature (float): the soft maximum's temperature. Defaults to 1.
 
     Target parameters for the critics and the perturbation network are created here, so
-    ``SoftUpdate(loss, tau=0.005)`` works as with TorchRL's losses.
+    ``SoftUpdate(loss, tau=0.005)`` (or ``HardUpdate``) works as with TorchRL's losses, built
+    before or after a first forward pass.
+
+    As TorchRL's losses, the loss can be called without a tensordict, with its ``in_keys`` as
+    keyword arguments (nested keys joined by ``_``: ``next_observation``, ``next_reward``, ...);
+    it then returns the tuple of its ``out_keys`` (see ``select_out_keys``). Transitions that
+    ``("collector", "mask")`` marks invalid do not count. On a sample of a prioritized replay
+    buffer (an input holding ``priority_weight``), the loss is weighted by those importance
+    weights and writes each transition's TD error ``max_k |mean_j y_j - mean_i Z_k(s, a; tau_i)|``
+    under ``"td_error"`` (``tensor_keys.priority``) into its input, for
+    ``buffer.update_tensordict_priority(sample)``. Only TD(0) targets are supported by
+    ``make_value_estimator``: the targets are return distributions per sampled level, which
+    TorchRL's multi-step estimators of scalar values do not build (multi-step transitions are
+    supported through ``steps_to_next_obs``). ``copy.deepcopy(loss)`` is a loss with networks
+    of its own that trains like the original.
 
     Examples:
         >>> import torch
@@ -134,6 +150,10 @@ class QuantileCriticLoss(CarriesItsNetworks, TD0QuantileTargets, LossModule):
                 among ``in_keys`` (as TorchRL leaves its optional ``priority_weight`` out), so a
                 ``data.select(*loss.in_keys)`` of multi-step data must select it too. Defaults
                 to ``"steps_to_next_obs"``.
+            priority (NestedKey): where the per-sample TD error is written for prioritized
+                replay. Defaults to ``"td_error"``.
+            priority_weight (NestedKey): the importance weights of a prioritized sample.
+                Defaults to ``"priority_weight"``.
         """
 
         observation: NestedKey = "observation"
@@ -144,6 +164,8 @@ class QuantileCriticLoss(CarriesItsNetworks, TD0QuantileTargets, LossModule):
         tau: NestedKey = "tau"
         quantiles: NestedKey = "quantiles"
         steps_to_next_obs: NestedKey = "steps_to_next_obs"
+        priority: NestedKey = "td_error"
+        priority_weight: NestedKey = "priority_weight"
 
     tensor_keys: _AcceptedKeys
     default_keys = _AcceptedKeys
@@ -167,7 +189,7 @@ class QuantileCriticLoss(CarriesItsNetworks, TD0QuantileTargets, LossModule):
         num_target_quantiles: int = 32,
         kappa: float = 1.0,
         gamma: float = 0.99,
-        reduction: str = "mean",
+        reduction: str | None = None,
         conservative_weight: float = 0.0,
         num_conservative_actions: int = 10,
         num_policy_actions: int = 1,
@@ -217,11 +239,14 @@ class QuantileCriticLoss(CarriesItsNetworks, TD0QuantileTargets, LossModule):
 
     def _apply(self, fn, *args, **kwargs):
         out = super()._apply(fn, *args, **kwargs)
-        share_behavior_with_target(self)  # a cast gives the live tensors new storage
+        self._tie_shared_parameters()  # a cast gives the live tensors new storage
         return out
 
+    def _tie_shared_parameters(self) -> None:
+        share_behavior_with_target(self)
+
     @property
-    def out_keys(self):
+    def _out_keys(self):
         keys = ["loss_qvalue", "quantile_mean", "target_quantile_mean", "td_error"]
         return keys + (self._conservative_keys if self.conservative_weight > 0 else [])
 
@@ -235,12 +260,13 @@ class QuantileCriticLoss(CarriesItsNetworks, TD0QuantileTargets, LossModule):
         batch = next_obs.shape[:-1]
         with torch.no_grad():
             beta = self.actor_network.sample_behavior(next_obs)
-            with self.target_actor_network_params.to_module(self.actor_network):
+            # ``.data``: swapping the target buffers themselves in would make them Parameters
+            with self.target_actor_network_params.data.to_module(self.actor_network):
                 next_action = self.actor_network.perturb(next_obs, beta)
             tau = torch.rand(
                 *batch, self.num_target_quantiles, device=next_obs.device, dtype=next_obs.dtype
             )
-            with self.target_qvalue_network_params.to_module(self.qvalue_network):
+            with self.target_qvalue_network_params.data.to_module(self.qvalue_network):
                 next_q = evaluate_quantiles(self.qvalue_network, keys, next_obs, next_action, tau)
             next_q = next_q.min(dim=-2).values
             reward = reward.reshape(*batch, 1).to(next_q.dtype).expand_as(next_q)
@@ -305,19 +331,22 @@ class QuantileCriticLoss(CarriesItsNetworks, TD0QuantileTargets, LossModule):
         tau = torch.rand(*batch, self.num_quantiles, device=obs.device, dtype=obs.dtype)
         quantiles = evaluate_quantiles(self.qvalue_network, keys, obs, action, tau)  # [..., E, N]
         loss = self.critics_quantile_loss(quantiles, target, tau)
+        td_error = (target.mean(-1, keepdim=True) - quantiles.detach().mean(-1)).abs()
+        self.write_priority(tensordict, td_error.max(-1).values)
         metadata = {
             "quantile_mean": quantiles.detach().mean(),
             "target_quantile_mean": target.mean(),
-            "td_error": (target.mean(-1, keepdim=True) - quantiles.detach().mean(-1)).abs().mean(),
+            "td_error": td_error.mean(),
         }
         if self.conservative_weight > 0:
             gap = self.conservative_loss(obs, tau, quantiles)
-            metadata["loss_conservative"] = self._reduce_loss(
-                self.conservative_weight * gap.sum(-1), reduction=self.reduction
+            metadata["loss_conservative"] = self._reduce(
+                self.conservative_weight * gap.sum(-1), tensordict
             )
             metadata["conservative_gap"] = gap.detach().mean()
-        return self._reduce_loss(loss, reduction=self.reduction), metadata
+        return self._reduce(loss, tensordict), metadata
 
+    @dispatch
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         loss, metadata = self.qvalue_loss(tensordict)
         return TensorDict({"loss_qvalue": loss, **metadata}, batch_size=[])

@@ -7,17 +7,24 @@ from dataclasses import dataclass
 import torch
 import torch.nn.functional as F
 from tensordict import TensorDict, TensorDictBase, TensorDictParams
+from tensordict.nn import dispatch
 from tensordict.utils import NestedKey
 from torchrl.objectives.common import LossModule
+from torchrl.objectives.utils import ValueEstimators
 
 from torchrl_udac.modules.classifier import GuidanceClassifier
 from torchrl_udac.modules.diffusion import DiffusionBehaviorModel
-from torchrl_udac.objectives._common import CarriesItsNetworks, check_reduction, get_key
+from torchrl_udac.objectives._common import (
+    CarriesItsNetworks,
+    TorchRLConventions,
+    check_reduction,
+    get_key,
+)
 
 __all__ = ["GuidedDiffusionBCLoss"]
 
 
-class GuidedDiffusionBCLoss(CarriesItsNetworks, LossModule):
+class GuidedDiffusionBCLoss(CarriesItsNetworks, TorchRLConventions, LossModule):
     """Diffusion behaviour cloning with an optional guidance classifier (UDAC, Chen et al.).
 
     From "Diffusion Policies for Risk-Averse Behavior Modeling in Offline Reinforcement Learning"
@@ -33,7 +40,15 @@ class GuidedDiffusionBCLoss(CarriesItsNetworks, LossModule):
     Keyword Args:
         classifier (GuidanceClassifier, optional): the guidance classifier; defaults to the
             behaviour model's own ``classifier`` (which guides its sampling).
-        reduction (str): ``"mean"`` (default), ``"sum"`` or ``"none"``.
+        reduction (str, optional): ``"mean"``, ``"sum"`` or ``"none"``; ``None`` (the default) is
+            ``"mean"``, as in TorchRL.
+
+    ``out_keys`` lists ``loss_classifier`` and ``classifier_accuracy`` only when there is a
+    classifier. As TorchRL's losses, the loss can be called without a tensordict
+    (``loss(observation=..., action=..., guidance_label=...)`` returns the tuple of its
+    ``out_keys``), ignores the samples ``("collector", "mask")`` marks invalid, and weights a
+    prioritized sample by its ``priority_weight``. Behaviour cloning reads no value estimate,
+    so ``make_value_estimator`` is refused.
 
     Examples:
         >>> import torch
@@ -58,15 +73,17 @@ class GuidedDiffusionBCLoss(CarriesItsNetworks, LossModule):
             observation (NestedKey): the observation. Defaults to ``"observation"``.
             action (NestedKey): the dataset action. Defaults to ``"action"``.
             label (NestedKey): the guidance label (integer class). Defaults to ``"guidance_label"``.
+            priority_weight (NestedKey): the importance weights of a prioritized sample.
+                Defaults to ``"priority_weight"``.
         """
 
         observation: NestedKey = "observation"
         action: NestedKey = "action"
         label: NestedKey = "guidance_label"
+        priority_weight: NestedKey = "priority_weight"
 
     tensor_keys: _AcceptedKeys
     default_keys = _AcceptedKeys
-    out_keys = ["loss_diffusion", "loss_classifier", "classifier_accuracy"]
 
     _carried_networks = ("behavior_network", "classifier_network")
     behavior_network: DiffusionBehaviorModel
@@ -81,7 +98,7 @@ class GuidedDiffusionBCLoss(CarriesItsNetworks, LossModule):
         behavior_network: DiffusionBehaviorModel,
         *,
         classifier: GuidanceClassifier | None = None,
-        reduction: str = "mean",
+        reduction: str | None = None,
     ) -> None:
         super().__init__()
         self.convert_to_functional(behavior_network, "behavior_network")
@@ -96,6 +113,19 @@ class GuidedDiffusionBCLoss(CarriesItsNetworks, LossModule):
         keys = [self.tensor_keys.observation, self.tensor_keys.action]
         return keys + [self.tensor_keys.label] if self.has_classifier else keys
 
+    @property
+    def _out_keys(self):
+        keys = ["loss_diffusion"]
+        return keys + ["loss_classifier", "classifier_accuracy"] if self.has_classifier else keys
+
+    def make_value_estimator(self, value_type: ValueEstimators | None = None, **hyperparams):
+        """Refused: behaviour cloning reads no value estimate."""
+        raise NotImplementedError(
+            f"{type(self).__name__} clones the dataset's actions and reads no value estimate; "
+            "set the value estimator on the critic loss (QuantileCriticLoss or UDACLoss), "
+            "which supports TD0."
+        )
+
     def diffusion_loss(self, tensordict: TensorDictBase) -> tuple[torch.Tensor, dict]:
         """Epsilon-prediction loss; the metadata carries the noisy batch for the classifier."""
         obs = get_key(tensordict, self.tensor_keys.observation)
@@ -103,7 +133,7 @@ class GuidedDiffusionBCLoss(CarriesItsNetworks, LossModule):
         t, eps, noisy = self.behavior_network.noisy_actions(action)
         eps_hat = self.behavior_network.predict_noise(noisy, t, obs)
         loss = (eps_hat - eps).pow(2).mean(-1)
-        return self._reduce_loss(loss, reduction=self.reduction), {
+        return self._reduce(loss, tensordict), {
             "noisy_action": noisy,
             "step": t,
         }
@@ -124,10 +154,11 @@ class GuidedDiffusionBCLoss(CarriesItsNetworks, LossModule):
         loss = F.cross_entropy(logits.flatten(0, -2), label.flatten(), reduction="none")
         loss = loss.view(label.shape)
         accuracy = (logits.argmax(-1) == label).float().mean()
-        return self._reduce_loss(loss, reduction=self.reduction), {
+        return self._reduce(loss, tensordict), {
             "classifier_accuracy": accuracy.detach()
         }
 
+    @dispatch
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         loss, noisy = self.diffusion_loss(tensordict)
         out = {"loss_diffusion": loss}

@@ -7,7 +7,7 @@ from dataclasses import dataclass
 
 import torch
 from tensordict import TensorDict, TensorDictBase, TensorDictParams
-from tensordict.nn import TensorDictModule
+from tensordict.nn import TensorDictModule, dispatch
 from tensordict.utils import NestedKey
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.modules import ProbabilisticActor
@@ -16,7 +16,9 @@ from torchrl.objectives.utils import ValueEstimators
 from torchrl.objectives.value.functional import td0_return_estimate
 
 from torchrl_udac.objectives._common import (
+    CarriesItsNetworks,
     TD0QuantileTargets,
+    TorchRLConventions,
     check_reduction,
     evaluate_quantiles,
     get_key,
@@ -25,7 +27,7 @@ from torchrl_udac.objectives._common import (
 __all__ = ["DistributionalSACLoss"]
 
 
-class DistributionalSACLoss(TD0QuantileTargets, LossModule):
+class DistributionalSACLoss(CarriesItsNetworks, TorchRLConventions, TD0QuantileTargets, LossModule):
     """Soft actor-critic with twin implicit quantile critics, risk-neutral (DSAC).
 
     The online behaviour policy of the prior work's Risky PointMass and Risky Ant datasets
@@ -58,10 +60,16 @@ class DistributionalSACLoss(TD0QuantileTargets, LossModule):
         num_target_quantiles (int): ``K``, levels of the target quantiles. Defaults to 32.
         kappa (float): Huber threshold. Defaults to 1.
         gamma (float): discount. Defaults to 0.99.
-        reduction (str): ``"mean"`` (default), ``"sum"`` or ``"none"`` (per sample).
+        reduction (str, optional): ``"mean"``, ``"sum"`` or ``"none"`` (per sample); ``None``
+            (the default) is ``"mean"``, as in TorchRL.
 
     Target parameters are created for the critics only (SAC has no target actor), so
-    ``SoftUpdate(loss, tau=0.005)`` works as with TorchRL's ``SACLoss``.
+    ``SoftUpdate(loss, tau=0.005)`` works as with TorchRL's ``SACLoss``, built before or after a
+    first forward pass. The TorchRL conventions of
+    :class:`~torchrl_udac.objectives.QuantileCriticLoss` hold here too: tensordict-free calls,
+    ``select_out_keys``, ``("collector", "mask")``, prioritized samples (importance weights,
+    and the per-transition ``"td_error"`` written back), TD(0) as the only value estimator,
+    trainable deep copies and ``reset_parameters_recursive``.
 
     Examples:
         >>> import torch
@@ -102,6 +110,10 @@ class DistributionalSACLoss(TD0QuantileTargets, LossModule):
                 bootstrapping. Defaults to ``"terminated"``.
             tau (NestedKey): the quantile levels fed to the critic. Defaults to ``"tau"``.
             quantiles (NestedKey): the critic's output. Defaults to ``"quantiles"``.
+            priority (NestedKey): where the per-sample TD error is written for prioritized
+                replay. Defaults to ``"td_error"``.
+            priority_weight (NestedKey): the importance weights of a prioritized sample.
+                Defaults to ``"priority_weight"``.
         """
 
         observation: NestedKey = "observation"
@@ -111,11 +123,14 @@ class DistributionalSACLoss(TD0QuantileTargets, LossModule):
         terminated: NestedKey = "terminated"
         tau: NestedKey = "tau"
         quantiles: NestedKey = "quantiles"
+        priority: NestedKey = "td_error"
+        priority_weight: NestedKey = "priority_weight"
 
     tensor_keys: _AcceptedKeys
     default_keys = _AcceptedKeys
     default_value_estimator = ValueEstimators.TD0
-    out_keys = [
+    _carried_networks = ("actor_network", "qvalue_network")
+    _out_keys = [
         "loss_actor",
         "loss_qvalue",
         "alpha",
@@ -141,7 +156,7 @@ class DistributionalSACLoss(TD0QuantileTargets, LossModule):
         num_target_quantiles: int = 32,
         kappa: float = 1.0,
         gamma: float = 0.99,
-        reduction: str = "mean",
+        reduction: str | None = None,
     ) -> None:
         super().__init__()
         if not alpha > 0 or not math.isfinite(alpha):
@@ -194,7 +209,7 @@ class DistributionalSACLoss(TD0QuantileTargets, LossModule):
             tau = torch.rand(
                 *batch, self.num_target_quantiles, device=next_obs.device, dtype=next_obs.dtype
             )
-            with self.target_qvalue_network_params.to_module(self.qvalue_network):
+            with self.target_qvalue_network_params.data.to_module(self.qvalue_network):
                 next_q = evaluate_quantiles(self.qvalue_network, keys, next_obs, next_action, tau)
             next_q = next_q.min(dim=-2).values - self.alpha * next_log_prob.unsqueeze(-1)
             reward = reward.reshape(*batch, 1).to(next_q.dtype).expand_as(next_q)
@@ -211,11 +226,13 @@ class DistributionalSACLoss(TD0QuantileTargets, LossModule):
         tau = torch.rand(*batch, self.num_quantiles, device=obs.device, dtype=obs.dtype)
         quantiles = evaluate_quantiles(self.qvalue_network, keys, obs, action, tau)  # [..., E, N]
         loss = self.critics_quantile_loss(quantiles, target, tau)
+        td_error = (target.mean(-1, keepdim=True) - quantiles.detach().mean(-1)).abs()
+        self.write_priority(tensordict, td_error.max(-1).values)
         metadata = {
             "quantile_mean": quantiles.detach().mean(),
             "target_quantile_mean": target.mean(),
         }
-        return self._reduce_loss(loss, reduction=self.reduction), metadata
+        return self._reduce(loss, tensordict), metadata
 
     def actor_loss(self, tensordict: TensorDictBase) -> tuple[torch.Tensor, dict]:
         """``alpha log pi(a | s) - mean_i min_k Z_k(s, a; tau_i)``, ``a ~ pi(. | s)``, with the
@@ -228,10 +245,11 @@ class DistributionalSACLoss(TD0QuantileTargets, LossModule):
             quantiles = evaluate_quantiles(self.qvalue_network, keys, obs, action, tau)
         value = quantiles.min(dim=-2).values.mean(-1)
         loss = self.alpha * log_prob - value
-        return self._reduce_loss(loss, reduction=self.reduction), {
+        return self._reduce(loss, tensordict), {
             "entropy": -log_prob.detach().mean()
         }
 
+    @dispatch
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         loss_qvalue, q_meta = self.qvalue_loss(tensordict)
         loss_actor, a_meta = self.actor_loss(tensordict)

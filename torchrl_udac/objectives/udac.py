@@ -5,14 +5,15 @@ from __future__ import annotations
 from dataclasses import dataclass, fields
 
 from tensordict import TensorDict, TensorDictBase, TensorDictParams
-from tensordict.nn import TensorDictModule
+from tensordict.nn import TensorDictModule, dispatch
 from tensordict.utils import NestedKey
 from torchrl.objectives.common import LossModule
+from torchrl.objectives.utils import ValueEstimators
 
 from torchrl_udac.distortions import DistortionLike
 from torchrl_udac.modules.actor import PerturbationActor
 from torchrl_udac.modules.classifier import GuidanceClassifier
-from torchrl_udac.objectives._common import check_reduction
+from torchrl_udac.objectives._common import TorchRLConventions, check_reduction, reset_networks
 from torchrl_udac.objectives.actor import DistortedActorLoss
 from torchrl_udac.objectives.critic import QuantileCriticLoss
 from torchrl_udac.objectives.diffusion import GuidedDiffusionBCLoss
@@ -20,7 +21,7 @@ from torchrl_udac.objectives.diffusion import GuidedDiffusionBCLoss
 __all__ = ["UDACLoss"]
 
 
-class UDACLoss(LossModule):
+class UDACLoss(TorchRLConventions, LossModule):
     """All of UDAC in one loss module: critic, diffusion behaviour cloning (with guidance) and actor.
 
     From "Diffusion Policies for Risk-Averse Behavior Modeling in Offline Reinforcement Learning"
@@ -45,7 +46,18 @@ class UDACLoss(LossModule):
         num_conservative_actions, num_policy_actions, num_conservative_quantiles,
         conservative_temperature: see :class:`QuantileCriticLoss`
         (a conservative weight adds ``loss_conservative``, the critics' own, to the output).
-        reduction (str): ``"mean"`` (default), ``"sum"`` or ``"none"``.
+        reduction (str, optional): ``"mean"``, ``"sum"`` or ``"none"``; ``None`` (the default) is
+            ``"mean"``, as in TorchRL.
+
+    It follows TorchRL's conventions as its three losses do: a call without a tensordict (its
+    ``in_keys`` as keyword arguments, nested keys joined by ``_``) returns the tuple of its
+    ``out_keys``; ``select_out_keys`` trims the output; ``("collector", "mask")`` excludes
+    invalid transitions; a sample of a prioritized replay buffer is weighted by its
+    ``priority_weight`` and receives the critic's per-transition ``"td_error"`` for
+    ``update_tensordict_priority``; ``make_value_estimator`` accepts TD(0) (the critic's
+    targets; other estimators are refused, see :class:`QuantileCriticLoss`);
+    ``copy.deepcopy`` gives a loss with networks of its own that trains;
+    ``reset_parameters_recursive`` re-initialises all networks and sets the targets to them.
 
     Examples:
         >>> import torch
@@ -87,6 +99,10 @@ class UDACLoss(LossModule):
                 :class:`~torchrl_udac.objectives.QuantileCriticLoss`); not among ``in_keys``,
                 so a ``data.select(*loss.in_keys)`` of multi-step data must select it too.
                 Defaults to ``"steps_to_next_obs"``.
+            priority (NestedKey): where the critic's per-sample TD error is written for
+                prioritized replay. Defaults to ``"td_error"``.
+            priority_weight (NestedKey): the importance weights of a prioritized sample.
+                Defaults to ``"priority_weight"``.
         """
 
         observation: NestedKey = "observation"
@@ -98,9 +114,12 @@ class UDACLoss(LossModule):
         quantiles: NestedKey = "quantiles"
         label: NestedKey = "guidance_label"
         steps_to_next_obs: NestedKey = "steps_to_next_obs"
+        priority: NestedKey = "td_error"
+        priority_weight: NestedKey = "priority_weight"
 
     tensor_keys: _AcceptedKeys
     default_keys = _AcceptedKeys
+    default_value_estimator = ValueEstimators.TD0
 
     actor_network_params: TensorDictParams
     qvalue_network_params: TensorDictParams
@@ -129,7 +148,7 @@ class UDACLoss(LossModule):
         num_policy_actions: int = 1,
         num_conservative_quantiles: int = 8,
         conservative_temperature: float = 1.0,
-        reduction: str = "mean",
+        reduction: str | None = None,
     ) -> None:
         super().__init__()
         self.critic_loss = QuantileCriticLoss(
@@ -196,12 +215,44 @@ class UDACLoss(LossModule):
         return keys
 
     @property
-    def out_keys(self):
+    def _out_keys(self):
         keys = []
         for loss in self.losses:
-            keys += [k for k in loss.out_keys if k not in keys]
+            keys += [k for k in loss._out_keys if k not in keys]
         return keys
 
+    def make_value_estimator(self, value_type: ValueEstimators | None = None, **hyperparams):
+        """TD(0) only (``gamma=...``), as :meth:`QuantileCriticLoss.make_value_estimator`: the
+        critic's targets are return distributions per sampled level, which TorchRL's multi-step
+        estimators of scalar values do not build."""
+        value_type = ValueEstimators.TD0 if value_type is None else value_type
+        if value_type != ValueEstimators.TD0:
+            raise NotImplementedError(
+                f"{type(self).__name__} builds one-step (TD0) distributional targets; "
+                f"{value_type} is not supported (use multi-step transitions through "
+                "steps_to_next_obs for n-step targets)."
+            )
+        self.critic_loss.make_value_estimator(value_type, **hyperparams)
+        self.value_type = value_type
+        return self
+
+    @property
+    def gamma(self) -> float:
+        return self.critic_loss.gamma
+
+    def set_vmap_randomness(self, value) -> None:
+        super().set_vmap_randomness(value)
+        for loss in self.losses:
+            loss.set_vmap_randomness(value)
+
+    def reset_parameters_recursive(self) -> None:
+        """Re-initialises the critic, the behaviour model (and its classifier) and the
+        perturbation network, then sets the targets to the live networks."""
+        reset_networks([net for loss in self.losses for net in loss._own_networks()])
+        for live, target in self.critic_loss._target_pairs():
+            target.data.update_(live.data)
+
+    @dispatch
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         critic = self.critic_loss(tensordict)
         behavior = self.behavior_loss(tensordict)
