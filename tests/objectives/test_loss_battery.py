@@ -9,6 +9,7 @@ tiny constant networks whose losses can be worked out by hand.
 
 from __future__ import annotations
 
+import copy
 import math
 from dataclasses import fields
 
@@ -17,7 +18,8 @@ import torch
 from tensordict import TensorDict
 from tensordict.utils import unravel_key
 from torch import nn
-from torchrl.objectives import SoftUpdate, ValueEstimators
+from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+from torchrl.objectives import HardUpdate, SoftUpdate, ValueEstimators
 from toy_critics import LinearInAction, as_critic
 
 from torchrl_udac.objectives import (
@@ -227,6 +229,8 @@ FLAT_NAMES = {
     "quantiles": "z",
     "label": "lbl",
     "steps_to_next_obs": "n",
+    "priority": "prio",
+    "priority_weight": "is_weight",
 }
 NESTED_NAMES = {
     "observation": ("agent", "obs"),
@@ -238,6 +242,8 @@ NESTED_NAMES = {
     "quantiles": ("critic", "z"),
     "label": ("agent", "label"),
     "steps_to_next_obs": ("agent", "steps"),
+    "priority": ("replay", "td_error"),
+    "priority_weight": ("replay", "weight"),
 }
 
 
@@ -732,3 +738,263 @@ def test_guidance_label_out_of_range_raises(name, label, make_networks, make_bat
 def test_bad_constructor_arguments_raise(name, kwargs, match, make_networks):
     with pytest.raises(ValueError, match=match):
         make_loss(name, make_networks(), **kwargs)
+
+
+# ------------------------------------------------------------- TorchRL's loss-module conventions
+
+
+def prioritized_sampler_or_skip():
+    """TorchRL's ``PrioritizedSampler`` (a C++ extension; some TorchRL builds lack it)."""
+    from torchrl.data.replay_buffers.samplers import PrioritizedSampler
+
+    try:
+        return PrioritizedSampler(32, alpha=0.7, beta=0.5)
+    except RuntimeError as err:
+        pytest.skip(f"TorchRL's prioritized sampler is unavailable here: {err}")
+
+
+def tensordict_free_kwargs(loss, data: TensorDict) -> dict:
+    """The loss's in_keys as keyword arguments, nested keys joined by ``_`` (TorchRL's names)."""
+    return {
+        "_".join(key) if isinstance(key, tuple) else key: data.get(key)
+        for key in (unravel_key(k) for k in loss.in_keys)
+    }
+
+
+@pytest.mark.parametrize("name", LOSS_NAMES)
+def test_a_deep_copy_trains_its_own_networks(name, make_networks, make_batch):
+    loss = make_loss(name, make_networks(guidance_scale=1.0))
+    data = make_batch(16)
+    copied = copy.deepcopy(loss)
+    originals = list(loss.parameters())
+    params = list(copied.parameters())
+    # one tensor per parameter (the losses of UDACLoss still share them), none the original's
+    assert len(params) == len(originals)
+    assert not {p.data_ptr() for p in params} & {p.data_ptr() for p in originals}
+    total_loss(loss(data)).backward()
+    total_loss(copied(data)).backward()
+    trained = [p.grad is not None and p.grad.abs().sum() > 0 for p in params]
+    assert trained == [p.grad is not None and p.grad.abs().sum() > 0 for p in originals]
+    assert any(trained)
+    before = [p.detach().clone() for p in originals]
+    torch.optim.SGD(params, lr=0.1).step()
+    assert all(torch.equal(p, b) for p, b in zip(originals, before))  # the original is untouched
+    for p, q, was_trained in zip(params, originals, trained):
+        assert torch.equal(p, q) != was_trained  # the copy's trained parameters moved
+    torch.manual_seed(0)
+    moved = total_loss(copied(data))
+    torch.manual_seed(0)
+    assert not torch.equal(moved, total_loss(loss(data)))  # and its forward reads them
+    if name in WITH_TARGETS:
+        target, live = copied.target_actor_network_params, copied.actor_network_params
+        for key, value in target["behavior"].items(True, True):
+            assert value.data_ptr() == live["behavior"][key].data_ptr(), key
+
+
+@pytest.mark.parametrize("updater", ["soft", "hard"])
+@pytest.mark.parametrize("name", WITH_TARGETS)
+def test_target_updater_built_after_a_forward_pass(name, updater, make_networks, make_batch):
+    loss = make_loss(name, make_networks())
+    total_loss(loss(make_batch(8))).backward()
+    targets = (loss.target_qvalue_network_params, loss.target_actor_network_params)
+    for target in targets:  # the forward pass leaves the targets buffers, out of any graph
+        for key, value in target.items(True, True):
+            assert not isinstance(value, nn.Parameter), key
+            assert not value.requires_grad, key
+    if updater == "soft":
+        target_updater = SoftUpdate(loss, tau=0.5)
+    else:
+        target_updater = HardUpdate(loss, value_network_update_interval=1)
+    with torch.no_grad():
+        for p in loss.parameters():
+            p.add_(1.0)
+    old = loss.target_qvalue_network_params.detach().clone()
+    target_updater.step()
+    if updater == "hard":  # HardUpdate copies on its interval-th step after the first
+        target_updater.step()
+    fraction = 0.5 if updater == "soft" else 1.0
+    for key, value in loss.target_qvalue_network_params.items(True, True):
+        live = loss.qvalue_network_params[key].detach()
+        torch.testing.assert_close(value, old[key] + fraction * (live - old[key]), msg=str(key))
+
+
+@pytest.mark.parametrize("name", LOSS_NAMES)
+def test_reset_parameters_recursive_reinitialises_every_network(name, make_networks):
+    nets = make_networks(guidance_scale=1.0)  # with a guidance classifier
+    loss = make_loss(name, nets)
+    params = list(loss.parameters())
+    before = [p.detach().clone() for p in params]
+    loss.reset_parameters_recursive()
+    for p, b in zip(params, before, strict=True):
+        assert not torch.equal(p, b)
+    if name in WITH_TARGETS:  # the targets start again from the live networks
+        assert (loss.target_qvalue_network_params == loss.qvalue_network_params.data).all()
+        target, live = loss.target_actor_network_params, loss.actor_network_params
+        assert (target["perturbation"] == live["perturbation"].data).all()
+        for key, value in target["behavior"].items(True, True):
+            assert value.data_ptr() == live["behavior"][key].data_ptr(), key
+
+
+@pytest.mark.parametrize("name", LOSS_NAMES)
+def test_value_estimator_is_td0_where_the_loss_has_targets(name, make_networks):
+    loss = make_loss(name, make_networks())
+    if name in WITH_TARGETS:
+        assert loss.make_value_estimator(ValueEstimators.TD0, gamma=0.5) is loss
+        assert loss.value_type == ValueEstimators.TD0
+        critic = loss.critic_loss if name == "udac" else loss
+        assert critic.gamma == 0.5
+        for other in (ValueEstimators.TD1, ValueEstimators.TDLambda, ValueEstimators.GAE):
+            with pytest.raises(NotImplementedError, match="TD0"):
+                loss.make_value_estimator(other)
+    else:
+        with pytest.raises(NotImplementedError, match="reads no value estimate"):
+            loss.make_value_estimator(ValueEstimators.TD0)
+
+
+@pytest.mark.parametrize("name", LOSS_NAMES)
+def test_tensordict_free_call_returns_the_out_keys(name, make_networks, make_batch):
+    loss = make_loss(name, make_networks())
+    data = make_batch(8)
+    torch.manual_seed(4)
+    expected = loss(data)
+    torch.manual_seed(4)
+    values = loss(**tensordict_free_kwargs(loss, data))
+    assert isinstance(values, tuple) and len(values) == len(loss.out_keys)
+    for key, value in zip(loss.out_keys, values, strict=True):
+        torch.testing.assert_close(value, expected[key], msg=str(key))
+
+
+@pytest.mark.parametrize("name", LOSS_NAMES)
+def test_select_out_keys_trims_the_output(name, make_networks, make_batch):
+    loss = make_loss(name, make_networks())
+    full = list(loss.out_keys)
+    chosen = [full[0], full[-1]]
+    assert loss.select_out_keys(*chosen) is loss
+    assert loss.out_keys == chosen
+    assert sorted(loss(make_batch(8)).keys()) == sorted(chosen)
+    loss.reset_out_keys()
+    assert loss.out_keys == full
+    assert set(loss(make_batch(8)).keys()) == set(full)
+
+
+@pytest.mark.parametrize("name", LOSS_NAMES)
+def test_reduction_none_is_torchrls_default(name, make_networks, make_batch):
+    nets = make_networks(guidance_scale=1.0)
+    data = make_batch(8)
+    default, mean = make_loss(name, nets, reduction=None), make_loss(name, nets, reduction="mean")
+    assert default.reduction == "mean"
+    torch.manual_seed(2)
+    out = default(data)
+    torch.manual_seed(2)
+    reference = mean(data)
+    for entry in ENTRIES[name]:
+        assert out[entry].shape == ()
+        torch.testing.assert_close(out[entry], reference[entry])
+
+
+@pytest.mark.parametrize("mask_shape", ["[B]", "[B, 1]"])
+@pytest.mark.parametrize("name", LOSS_NAMES)
+def test_collector_mask_excludes_invalid_transitions(name, mask_shape, make_networks, make_batch):
+    nets = make_networks(guidance_scale=1.0)
+    data = make_batch(8)
+    valid = torch.tensor([True, False, True, True, False, True, False, True])
+    data["collector", "mask"] = valid if mask_shape == "[B]" else valid.view(-1, 1)
+    outs = {}
+    for reduction in ("none", "mean", "sum"):
+        torch.manual_seed(3)
+        outs[reduction] = make_loss(name, nets, reduction=reduction)(data)
+    for entry in ENTRIES[name]:
+        per_sample = outs["none"][entry]
+        assert per_sample.shape == (8,), entry
+        assert (per_sample[~valid] == 0).all(), entry
+        assert (per_sample[valid] != 0).all(), entry
+        torch.testing.assert_close(outs["mean"][entry], per_sample[valid].mean())
+        torch.testing.assert_close(outs["sum"][entry], per_sample[valid].sum())
+
+
+@pytest.mark.parametrize("name", LOSS_NAMES)
+def test_priority_weights_of_a_prioritized_sample_weight_the_losses(
+    name, make_networks, make_batch
+):
+    nets = make_networks(guidance_scale=1.0)
+    data = make_batch(8)
+    weights = torch.tensor([0.5, 1.0, 0.25, 2.0, 1.0, 0.1, 0.75, 1.5])
+    weighted = data.clone()
+    weighted["priority_weight"] = weights
+    outs = {}
+    for reduction in ("none", "mean"):
+        for key, batch in (("plain", data), ("weighted", weighted)):
+            torch.manual_seed(6)
+            outs[reduction, key] = make_loss(name, nets, reduction=reduction)(batch)
+    for entry in ENTRIES[name]:
+        plain = outs["none", "plain"][entry]
+        torch.testing.assert_close(outs["none", "weighted"][entry], plain * weights)
+        expected = (plain * weights).sum() / weights.sum()
+        torch.testing.assert_close(outs["mean", "weighted"][entry], expected)
+
+
+@pytest.mark.parametrize("name", WITH_TARGETS)
+def test_prioritized_sample_gets_the_critics_td_errors(name, make_networks, make_batch):
+    terminated = torch.tensor([True, False, True, False, False, True])
+    critic_loss, module = constant_critic_loss(make_networks, num_target_quantiles=3, gamma=0.9)
+    if name == "udac":  # the same constant critics inside UDACLoss
+        nets = make_networks()
+        loss = UDACLoss(nets.actor, as_critic(module), num_target_quantiles=3, gamma=0.9)
+        loss.target_qvalue_network_params["module", "values"].data.copy_(torch.tensor(TARGET))
+    else:
+        loss = critic_loss
+    data = constant_critic_batch(make_batch, terminated)
+    plain = data.clone()
+    loss(plain)
+    assert "td_error" not in plain.keys()  # an input that is no prioritized sample is untouched
+    data["priority_weight"] = torch.ones(6)
+    data["index"] = torch.arange(6)
+    loss(data)
+    # every target quantile is y = r + gamma (1 - terminated) min(TARGET); critic k predicts LIVE[k]
+    y = REWARDS + 0.9 * (~terminated).float() * min(TARGET)
+    expected = (y[:, None] - torch.tensor(LIVE)[None, :]).abs().max(-1).values
+    torch.testing.assert_close(data["td_error"], expected)
+    loss.set_keys(priority=("replay", "td_error"))
+    del data["td_error"]
+    loss(data)
+    torch.testing.assert_close(data["replay", "td_error"], expected)
+
+
+@pytest.mark.parametrize("name", WITH_TARGETS)
+def test_prioritized_replay_buffer_priorities_come_from_the_td_errors(
+    name, make_networks, make_batch
+):
+    sampler = prioritized_sampler_or_skip()
+    loss = make_loss(name, make_networks())
+    buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(32), sampler=sampler, batch_size=8)
+    buffer.extend(make_batch(32))
+    sample = buffer.sample()
+    loss(sample)
+    buffer.update_tensordict_priority(sample)
+    index = sample["index"]
+    priorities = torch.as_tensor([sampler._sum_tree[int(i)] for i in index])
+    expected = (sample["td_error"] + sampler._eps) ** sampler._alpha
+    torch.testing.assert_close(priorities.to(expected.dtype), expected)
+
+
+@pytest.mark.parametrize("name", ["diffusion", "udac"])
+def test_out_keys_without_a_classifier_have_no_classifier_entries(name, make_networks, make_batch):
+    classifier_keys = {"loss_classifier", "classifier_accuracy"}
+    loss = make_loss(name, make_networks(classifier=False))
+    assert not classifier_keys & set(loss.out_keys)
+    assert set(loss(make_batch(8)).keys()) == set(loss.out_keys)
+    assert classifier_keys <= set(make_loss(name, make_networks()).out_keys)
+
+
+@pytest.mark.parametrize("name", LOSS_NAMES)
+def test_set_vmap_randomness_is_kept(name, make_networks, make_batch):
+    loss = make_loss(name, make_networks())
+    assert loss.vmap_randomness == "different"  # the losses draw levels, noise and samples
+    loss.set_vmap_randomness("same")
+    assert loss.vmap_randomness == "same"
+    if name == "udac":
+        assert all(sub.vmap_randomness == "same" for sub in loss.losses)
+    with pytest.raises(ValueError, match="vmap randomness"):
+        loss.set_vmap_randomness("sometimes")
+    out = loss(make_batch(8))
+    assert all(torch.isfinite(out[entry]) for entry in ENTRIES[name])

@@ -154,9 +154,7 @@ class GuidedDiffusionBCLoss(CarriesItsNetworks, TorchRLConventions, LossModule):
         loss = F.cross_entropy(logits.flatten(0, -2), label.flatten(), reduction="none")
         loss = loss.view(label.shape)
         accuracy = (logits.argmax(-1) == label).float().mean()
-        return self._reduce(loss, tensordict), {
-            "classifier_accuracy": accuracy.detach()
-        }
+        return self._reduce(loss, tensordict), {"classifier_accuracy": accuracy.detach()}
 
     @dispatch
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:

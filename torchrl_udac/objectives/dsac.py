@@ -245,9 +245,7 @@ class DistributionalSACLoss(CarriesItsNetworks, TorchRLConventions, TD0QuantileT
             quantiles = evaluate_quantiles(self.qvalue_network, keys, obs, action, tau)
         value = quantiles.min(dim=-2).values.mean(-1)
         loss = self.alpha * log_prob - value
-        return self._reduce(loss, tensordict), {
-            "entropy": -log_prob.detach().mean()
-        }
+        return self._reduce(loss, tensordict), {"entropy": -log_prob.detach().mean()}
 
     @dispatch
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
