@@ -3,6 +3,7 @@ the quantiles its critic learns of a known return distribution."""
 
 from __future__ import annotations
 
+import copy
 import math
 
 import pytest
@@ -171,3 +172,82 @@ def test_only_td0_targets():
         from torchrl.objectives.utils import ValueEstimators
 
         loss.make_value_estimator(ValueEstimators.GAE)
+
+
+# ------------------------------------------------------------- TorchRL's loss-module conventions
+
+
+def small_loss(**kwargs) -> DistributionalSACLoss:
+    torch.manual_seed(0)
+    actor = make_sac_actor(3, -torch.ones(2), torch.ones(2), (8,))
+    return DistributionalSACLoss(actor, make_dsac_critic(3, 2, (8, 8)), num_quantiles=4, **kwargs)
+
+
+def total(out: TensorDict) -> torch.Tensor:
+    return out["loss_actor"] + out["loss_qvalue"]
+
+
+def test_a_deep_copy_trains_its_own_networks():
+    loss = small_loss()
+    copied = copy.deepcopy(loss)
+    params = list(copied.parameters())
+    assert len(params) == len(list(loss.parameters()))
+    assert not {p.data_ptr() for p in params} & {p.data_ptr() for p in loss.parameters()}
+    total(copied(batch(8))).backward()
+    assert all(p.grad is not None for p in params)
+    before = [p.detach().clone() for p in loss.parameters()]
+    torch.optim.SGD(params, lr=0.1).step()
+    assert all(torch.equal(p, b) for p, b in zip(loss.parameters(), before))
+    assert all(not torch.equal(p, b) for p, b in zip(params, before))
+
+
+def test_soft_update_built_after_a_forward_pass():
+    loss = small_loss()
+    total(loss(batch(8))).backward()
+    updater = SoftUpdate(loss, tau=0.5)
+    with torch.no_grad():
+        for p in loss.parameters():
+            p.add_(1.0)
+    old = loss.target_qvalue_network_params.detach().clone()
+    updater.step()
+    for key, value in loss.target_qvalue_network_params.items(True, True):
+        live = loss.qvalue_network_params[key].detach()
+        torch.testing.assert_close(value, 0.5 * (old[key] + live), msg=str(key))
+
+
+def test_tensordict_free_call_returns_the_out_keys():
+    loss = small_loss()
+    data = batch(8)
+    torch.manual_seed(1)
+    expected = loss(data)
+    torch.manual_seed(1)
+    values = loss(
+        observation=data["observation"],
+        action=data["action"],
+        next_observation=data["next", "observation"],
+        next_reward=data["next", "reward"],
+        next_done=data["next", "done"],
+        next_terminated=data["next", "terminated"],
+    )
+    assert len(values) == len(loss.out_keys)
+    for key, value in zip(loss.out_keys, values, strict=True):
+        torch.testing.assert_close(value, expected[key], msg=key)
+
+
+def test_reduction_none_mask_and_prioritized_samples():
+    assert small_loss(reduction=None).reduction == "mean"
+    loss = small_loss(reduction="none")
+    data = batch(6)
+    valid = torch.tensor([True, False, True, True, False, True])
+    data["collector", "mask"] = valid
+    data["priority_weight"] = torch.tensor([0.5, 1.0, 2.0, 1.0, 1.0, 0.25])
+    unweighted = data.exclude("priority_weight", ("collector", "mask"))
+    torch.manual_seed(2)
+    weighted = loss(data)
+    torch.manual_seed(2)
+    plain = loss(unweighted)
+    for entry in ("loss_actor", "loss_qvalue"):
+        expected = torch.where(valid, plain[entry] * data["priority_weight"], 0.0)
+        torch.testing.assert_close(weighted[entry], expected)
+    assert "td_error" not in unweighted.keys()  # only a prioritized sample receives TD errors
+    assert data["td_error"].shape == (6,) and (data["td_error"] > 0).all()
