@@ -240,6 +240,18 @@ def share_behavior_with_target(loss, actor_name: str = "actor_network") -> None:
         target.set(("behavior", *((key,) if isinstance(key, str) else key)), value.data)
 
 
+def check_td0(loss, value_type: ValueEstimators | None) -> ValueEstimators:
+    """``ValueEstimators.TD0`` for ``None`` or TD0; any other estimator is refused."""
+    value_type = ValueEstimators.TD0 if value_type is None else value_type
+    if value_type != ValueEstimators.TD0:
+        raise NotImplementedError(
+            f"{type(loss).__name__} builds one-step (TD0) distributional targets; "
+            f"{value_type} is not supported (use multi-step transitions through "
+            "steps_to_next_obs for n-step targets)."
+        )
+    return value_type
+
+
 class TD0QuantileTargets:
     """What the distributional TD losses share: their input keys (a transition's observation and
     action, and its next observation, reward, done and terminated flags), one-step (TD0) targets
@@ -269,13 +281,7 @@ class TD0QuantileTargets:
         TD(lambda), GAE, V-trace) combine scalar values along trajectories and do not apply.
         Multi-step transitions are supported through ``steps_to_next_obs`` instead.
         """
-        value_type = ValueEstimators.TD0 if value_type is None else value_type
-        if value_type != ValueEstimators.TD0:
-            raise NotImplementedError(
-                f"{type(self).__name__} builds one-step (TD0) distributional targets; "
-                f"{value_type} is not supported (use multi-step transitions through "
-                "steps_to_next_obs for n-step targets)."
-            )
+        value_type = check_td0(self, value_type)
         gamma = hyperparams.pop("gamma", self.gamma)
         if hyperparams:
             raise TypeError(f"Unknown value-estimator hyperparameters {sorted(hyperparams)}.")

@@ -13,7 +13,12 @@ from torchrl.objectives.utils import ValueEstimators
 from torchrl_udac.distortions import DistortionLike
 from torchrl_udac.modules.actor import PerturbationActor
 from torchrl_udac.modules.classifier import GuidanceClassifier
-from torchrl_udac.objectives._common import TorchRLConventions, check_reduction, reset_networks
+from torchrl_udac.objectives._common import (
+    TorchRLConventions,
+    check_reduction,
+    check_td0,
+    reset_networks,
+)
 from torchrl_udac.objectives.actor import DistortedActorLoss
 from torchrl_udac.objectives.critic import QuantileCriticLoss
 from torchrl_udac.objectives.diffusion import GuidedDiffusionBCLoss
@@ -225,20 +230,10 @@ class UDACLoss(TorchRLConventions, LossModule):
         """TD(0) only (``gamma=...``), as :meth:`QuantileCriticLoss.make_value_estimator`: the
         critic's targets are return distributions per sampled level, which TorchRL's multi-step
         estimators of scalar values do not build."""
-        value_type = ValueEstimators.TD0 if value_type is None else value_type
-        if value_type != ValueEstimators.TD0:
-            raise NotImplementedError(
-                f"{type(self).__name__} builds one-step (TD0) distributional targets; "
-                f"{value_type} is not supported (use multi-step transitions through "
-                "steps_to_next_obs for n-step targets)."
-            )
+        value_type = check_td0(self, value_type)
         self.critic_loss.make_value_estimator(value_type, **hyperparams)
         self.value_type = value_type
         return self
-
-    @property
-    def gamma(self) -> float:
-        return self.critic_loss.gamma
 
     def set_vmap_randomness(self, value) -> None:
         super().set_vmap_randomness(value)
