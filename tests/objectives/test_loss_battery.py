@@ -971,10 +971,11 @@ def test_prioritized_replay_buffer_priorities_come_from_the_td_errors(
     sample = buffer.sample()
     loss(sample)
     buffer.update_tensordict_priority(sample)
-    index = sample["index"]
-    priorities = torch.as_tensor([sampler._sum_tree[int(i)] for i in index])
-    expected = (sample["td_error"] + sampler._eps) ** sampler._alpha
-    torch.testing.assert_close(priorities.to(expected.dtype), expected)
+    written = (sample["td_error"] + sampler._eps) ** sampler._alpha
+    for index in sample["index"].unique():  # a transition drawn twice holds one of its errors
+        priority = float(sampler._sum_tree[int(index)])
+        candidates = written[sample["index"] == index].tolist()
+        assert any(priority == pytest.approx(c, rel=1e-5) for c in candidates), int(index)
 
 
 @pytest.mark.parametrize("name", ["diffusion", "udac"])
