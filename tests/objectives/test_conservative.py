@@ -11,6 +11,7 @@ from tensordict import TensorDict
 from torch import nn
 from toy_critics import LinearInAction, as_critic
 
+from torchrl_udac import fast_path
 from torchrl_udac.objectives import QuantileCriticLoss, conservative_gap
 from torchrl_udac.trainers import UDACStepper, make_udac
 
@@ -232,13 +233,24 @@ def test_the_stepper_makes_the_critic_pessimistic_away_from_the_data(weight):
     """Trained through ``UDACStepper`` on a single data action, the conservative critic reads
     actions far from it below it; the critic without the term does not."""
     torch.manual_seed(0)
-    _, _, loss = make_udac(
-        3, 2, hidden=16, critic_hidden=16, num_steps=2, num_classes=None, conservative_weight=weight
-    )
-    stepper = UDACStepper(loss, critic_lr=1e-2)
-    data = one_action_data()
-    for _ in range(150):
-        out = stepper.step(None, data)
+    # On the straightforward path, whose arithmetic this seed was chosen on: at critic_lr 1e-2
+    # the far actions' values run to about -2000 and the data action's value after 150 steps
+    # moves with float rounding (0.24 to 1.71 over seeds 0-4 on either path). That the fast
+    # path computes the same steps is tests/trainers/test_fast_path.py's check.
+    with fast_path.straightforward():
+        _, _, loss = make_udac(
+            3,
+            2,
+            hidden=16,
+            critic_hidden=16,
+            num_steps=2,
+            num_classes=None,
+            conservative_weight=weight,
+        )
+        stepper = UDACStepper(loss, critic_lr=1e-2)
+        data = one_action_data()
+        for _ in range(150):
+            out = stepper.step(None, data)
     assert ("loss_conservative" in out.keys()) == (weight > 0)
     far = torch.tensor([[-0.5, -0.5], [-1.0, 1.0], [1.0, -1.0]])
     means = critic_means(loss, torch.cat([torch.tensor([[0.5, 0.5]]), far]))
