@@ -10,6 +10,8 @@
 * ``udac evaluate --checkpoint FILE``: evaluate a checkpoint written by ``udac train``.
 * ``udac report RUN_DIR ...``: the risk table (mean (std) over runs of the same method) and the
   learning curves of finished runs.
+* ``udac sweep``: a grid of ``udac train`` runs on Ray, and its risk table (see
+  :mod:`torchrl_udac.sweep`).
 """
 
 from __future__ import annotations
@@ -400,6 +402,10 @@ def build_parser() -> argparse.ArgumentParser:
     report.add_argument("runs", nargs="+", help="run directories of `udac train`")
     report.add_argument("--output-dir", default=None, help="where to write the report")
     report.add_argument("--plots", action=argparse.BooleanOptionalAction, default=True)
+
+    from torchrl_udac.sweep import add_sweep_parser
+
+    add_sweep_parser(sub)
     return parser
 
 
@@ -998,6 +1004,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.command == "evaluate":
         _evaluate(args)
         return 0
+    if args.command == "sweep":
+        from torchrl_udac.sweep import run_sweep
+
+        return run_sweep(args)
     _report(args)
     return 0
 
