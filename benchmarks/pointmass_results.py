@@ -1,7 +1,9 @@
 """The Risky PointMass results: methods x seeds, and UDAC's lambda ablation, as ``udac train`` runs.
 
-Each run is one ``udac train`` into its own folder of ``--output`` (a child process by default,
-``--in-process`` to call the command line in this process). Runs that already hold a
+Each run is one ``udac train`` into its own folder of ``--output``, a cell of ``udac sweep``'s
+grid runner (:mod:`torchrl_udac.sweep`): a Ray task on a local Ray by default (``--num-cpus``: its
+CPUs), on a running Ray cluster with ``--address`` (or ``RAY_ADDRESS``), or, with
+``--in-process``, one run after the other in this process without Ray. Runs that already hold a
 ``results.json`` are kept (pass ``--force`` to redo them) and a run that an interrupted attempt
 left with a checkpoint continues from it (``udac train --resume``), so an interrupted grid
 continues where it stopped. Then the script writes a Markdown report (default
@@ -18,14 +20,16 @@ Usage::
     python benchmarks/pointmass_results.py --output runs/pointmass \\
         [--methods udac,udac-neutral,udac-noguidance,iql,cql,td3bc] [--seeds 0,1,2,3,4] \\
         [--steps 10000] [--lams 0,0.1,0.25,0.5,0.75,1.0] [--eval-episodes 100] \\
-        [--guidance-scale 1.0] [--eval-interval N] [--threads 1] [--jobs 1] [--dry-run] \\
-        [--report-only] [--train-args "--datasets-root DIR ..."]
+        [--guidance-scale 1.0] [--eval-interval N] [--threads 1] [--num-cpus N] \\
+        [--address HOST:PORT] [--in-process] [--dry-run] [--report-only] \\
+        [--train-args "--datasets-root DIR ..."]
 
 ``--dry-run`` prints the commands (``# kept`` for a finished run) and runs nothing;
 ``--lams ""`` skips the lambda ablation.
-Every child process writes its output to ``train.log`` in its run's folder (one run at a time
-also shows it on the console). ``--jobs N`` runs N child processes at a time (each with
-``--threads`` torch threads; on two cores, ``--jobs 2 --threads 1``). The UDAC
+A run on Ray writes its output to ``train.log`` in its folder (an ``--in-process`` run prints
+it). Each Ray task declares ``--threads`` CPUs and trains on as many torch threads, so a local
+Ray of ``--num-cpus`` CPUs runs ``num_cpus // threads`` runs at a time (on two cores,
+``--num-cpus 2 --threads 1`` runs two). The UDAC
 rows are guided (``--guidance-scale`` is passed to ``udac`` and ``udac-neutral``;
 ``udac-noguidance`` samples with scale 0 whatever the flag), and the lambda ablation trains ``udac`` at each lambda (the main
 ``udac`` runs are reused for the lambda they were trained with).
@@ -38,15 +42,11 @@ import json
 import math
 import os
 import shlex
-import subprocess
 import sys
-import threading
-import time
 from collections.abc import Iterable, Sequence
-from concurrent.futures import ThreadPoolExecutor, as_completed
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, BinaryIO
+from typing import Any
 
 import numpy as np
 
@@ -58,6 +58,7 @@ from torchrl_udac.evaluation import (
     format_metric,
     results_table,
 )
+from torchrl_udac.sweep import Cell, run_cells
 
 TASK = "RiskyPointMass"
 PAPER_COLUMNS = ["mean", "median", "cvar_0.1", "violations"]
@@ -88,35 +89,32 @@ class Run:
     argv: list[str] = field(default_factory=list)
 
     @property
+    def cell(self) -> Cell:
+        """The run as a cell of :mod:`torchrl_udac.sweep`, which runs it."""
+        values = {"method": self.method, "seed": self.seed}
+        return Cell(self.output_dir, tuple(self.argv), values)
+
+    @property
     def command(self) -> str:
         """The shell command of the run."""
-        return shlex.join(["udac", *self.argv])
+        return self.cell.command
 
     @property
     def log_file(self) -> Path:
-        """Where a child process's output goes."""
-        return self.output_dir / "train.log"
+        """Where the run's output goes when it runs on Ray."""
+        return self.cell.log_file
 
     @property
     def results_file(self) -> Path:
-        return self.output_dir / "results.json"
+        return self.cell.results_file
 
     @property
     def done(self) -> bool:
-        return self.results_file.is_file()
-
-    @property
-    def checkpoint(self) -> Path:
-        return self.output_dir / "checkpoint.pt"
+        return self.cell.done
 
     def resume_step(self, *, force: bool = False) -> int | None:
-        """The step an unfinished run continues from: that of the checkpoint an interrupted
-        attempt left (``None``: no checkpoint, a finished run, or ``force``, which starts over)."""
-        if force or self.done or not self.checkpoint.is_file():
-            return None
-        from torchrl_udac.trainers import load_checkpoint
-
-        return int(load_checkpoint(self.checkpoint)["step"])
+        """The step an unfinished run continues from (see :meth:`Cell.resume_step`)."""
+        return self.cell.resume_step(force=force)
 
 
 def _floats(text: str) -> list[float]:
@@ -188,50 +186,6 @@ def plan_runs(args: argparse.Namespace) -> list[Run]:
             ]  # fmt: skip
             runs.append(Run("lambda", "udac", seed, lam, folder, argv))
     return runs
-
-
-def execute(
-    run: Run,
-    *,
-    in_process: bool,
-    echo: bool = False,
-    resume_from: int | None = None,
-) -> float:
-    """Runs one ``udac train``; returns its wall time (seconds), also stored beside its results.
-
-    ``resume_from``: the step of the checkpoint an earlier, unfinished attempt left
-    (:meth:`Run.resume_step`); the run then continues from it (``udac train --resume``, which
-    restores the optimisation exactly), and its stored wall time is that of this attempt, with
-    the step it resumed at.
-
-    A child process writes its output to :attr:`Run.log_file` (a resumed run appends to it);
-    ``echo`` also copies it to this process's (one run at a time).
-    """
-    run.output_dir.mkdir(parents=True, exist_ok=True)
-    if resume_from is not None:
-        argv = [*run.argv, "--resume"]
-    else:  # a new run, or one redone with --force: what the folder holds is replaced
-        argv = [*run.argv, "--overwrite"] if run.done or run.checkpoint.is_file() else run.argv
-    start = time.perf_counter()
-    if in_process:
-        from torchrl_udac.cli import main
-
-        status = main(argv)
-    else:
-        command = [sys.executable, "-m", "torchrl_udac.cli", *argv]
-        with open(run.log_file, "ab" if resume_from is not None else "wb") as handle:
-            status = _run_logged(command, handle, echo=echo)
-    wall = time.perf_counter() - start
-    if status != 0:
-        where = "" if in_process else f"; its output is in {run.log_file}"
-        raise RuntimeError(
-            f"`{shlex.join(['udac', *argv])}` failed with exit status {status}{where}."
-        )
-    record: dict[str, Any] = {"command": run.command, "wall_time_s": wall}
-    if resume_from is not None:
-        record["resumed_at_step"] = resume_from
-    atomic_write_text(run.output_dir / "run.json", json.dumps(record, indent=1), parents=True)
-    return wall
 
 
 def _load(run: Run) -> dict[str, Any]:
@@ -405,73 +359,31 @@ def build_report(args: argparse.Namespace, runs: Sequence[Run], figure: Path) ->
     return "\n".join(lines) + "\n"
 
 
-def _run_logged(command: list[str], handle: BinaryIO, *, echo: bool) -> int:
-    """Runs ``command`` with its output (stdout and stderr) written to ``handle`` and, with
-    ``echo``, to this process's stdout as well; returns its exit status."""
-    if not echo:
-        return subprocess.run(command, stdout=handle, stderr=subprocess.STDOUT).returncode
-    with subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT) as child:
-        assert child.stdout is not None
-        sys.stdout.flush()
-        console = getattr(sys.stdout, "buffer", None)  # a text-only stdout gets decoded text
-        for chunk in iter(lambda: child.stdout.read1(1 << 16), b""):
-            handle.write(chunk)
-            handle.flush()
-            if console is None:
-                sys.stdout.write(chunk.decode(errors="replace"))
-            else:
-                console.write(chunk)
-            sys.stdout.flush()
-    return child.returncode
-
-
-def _planned(run: Run, step: int | None) -> str:
-    """The command an unfinished run is started with: ``--resume`` when it continues from
-    ``step``."""
-    return run.command if step is None else f"{run.command} --resume  # from step {step}"
-
-
-def run_grid(runs: Sequence[Run], *, jobs: int, force: bool, in_process: bool) -> None:
-    """Runs the unfinished runs, ``jobs`` at a time; a failed run does not stop the others, and
-    the grid raises after all have ended if any failed."""
-    todo = []
-    for index, run in enumerate(runs, 1):
-        if run.done and not force:
-            print(f"[{index}/{len(runs)}] kept {run.output_dir}", flush=True)
-        else:
-            todo.append((index, run))
-    if jobs == 1:
-        for index, run in todo:
-            step = run.resume_step(force=force)
-            where = "" if in_process else f" (output also in {run.log_file})"
-            print(f"[{index}/{len(runs)}] {_planned(run, step)}{where}", flush=True)
-            wall = execute(run, in_process=in_process, echo=True, resume_from=step)
-            print(f"[{index}/{len(runs)}] {wall:.1f} s", flush=True)
-        return
-
-    lock = threading.Lock()
-
-    def say(line: str) -> None:  # one line at a time from the worker threads and this one
-        with lock:
-            print(line, flush=True)
-
-    def start(index: int, run: Run) -> float:
-        step = run.resume_step(force=force)
-        say(f"[{index}/{len(runs)}] {_planned(run, step)} (output: {run.log_file})")
-        return execute(run, in_process=False, resume_from=step)
-
-    failures = []
-    with ThreadPoolExecutor(max_workers=jobs) as pool:
-        futures = {pool.submit(start, index, run): (index, run) for index, run in todo}
-        for future in as_completed(futures):
-            index, run = futures[future]
-            try:
-                say(f"[{index}/{len(runs)}] {future.result():.1f} s {run.output_dir}")
-            except RuntimeError as err:
-                say(f"[{index}/{len(runs)}] failed: {err}")
-                failures.append(err)
+def run_grid(
+    runs: Sequence[Run],
+    *,
+    force: bool,
+    in_process: bool,
+    threads: int = 1,
+    address: str | None = None,
+    num_cpus: int | None = None,
+) -> None:
+    """Runs the unfinished runs through :func:`torchrl_udac.sweep.run_cells` (Ray tasks of
+    ``threads`` CPUs each, or one after the other ``in_process``); a failed run does not stop
+    the others, and the grid raises after all have ended if any failed."""
+    cells = [run.cell for run in runs]
+    todo = sum(force or not cell.done for cell in cells)
+    failures = run_cells(
+        cells,
+        force=force,
+        in_process=in_process,
+        cpus_per_run=max(threads, 1),
+        address=address,
+        num_cpus=num_cpus,
+    )
     if failures:
-        raise RuntimeError(f"{len(failures)} of {len(todo)} runs failed; see their train.log.")
+        where = "" if in_process else "; see their train.log"
+        raise RuntimeError(f"{len(failures)} of {todo} runs failed{where}.")
 
 
 def hand_written_part(doc: Path) -> str:
@@ -499,13 +411,16 @@ def build_parser() -> argparse.ArgumentParser:
         help="steps between periodic evaluations and checkpoints (default: steps // 20)",
     )
     parser.add_argument("--threads", type=int, default=1, help="torch threads per run (0: leave)")
-    parser.add_argument("--jobs", type=int, default=1, help="runs at a time (child processes)")
+    parser.add_argument("--num-cpus", type=int, default=None, help="CPUs of a local Ray")
+    parser.add_argument("--address", default=None, help="a Ray cluster (default $RAY_ADDRESS)")
     parser.add_argument("--train-args", default="", help="more `udac train` flags, one string")
     parser.add_argument("--doc", default=None, help="the report (default <output>/results.md)")
     parser.add_argument("--dry-run", action="store_true", help="print the commands only")
     parser.add_argument("--report-only", action="store_true", help="write the report, run nothing")
     parser.add_argument("--force", action="store_true", help="redo runs that have results")
-    parser.add_argument("--in-process", action="store_true", help="run in this process")
+    parser.add_argument(
+        "--in-process", action="store_true", help="run in this process, one at a time, no Ray"
+    )
     return parser
 
 
@@ -513,24 +428,25 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     if args.steps < 1 or args.eval_episodes < 1:
         raise SystemExit("--steps and --eval-episodes must be positive.")
-    if args.jobs < 1:
-        raise SystemExit(f"--jobs must be at least 1, got {args.jobs}.")
-    if args.jobs > 1 and args.in_process:
-        raise SystemExit("--jobs runs child processes; it cannot be combined with --in-process.")
+    if args.in_process and (args.address or args.num_cpus):
+        raise SystemExit("--address and --num-cpus size Ray; --in-process runs without it.")
     args.doc = args.doc or str(Path(args.output) / "results.md")
     runs = plan_runs(args)
     if args.dry_run:
         for run in runs:
             done = run.done and not args.force
-            print(
-                f"# kept {run.output_dir}"
-                if done
-                else _planned(run, run.resume_step(force=args.force))
-            )
+            print(f"# kept {run.output_dir}" if done else run.cell.planned(force=args.force))
         print(f"# {len(runs)} runs", file=sys.stderr)
         return 0
     if not args.report_only:
-        run_grid(runs, jobs=args.jobs, force=args.force, in_process=args.in_process)
+        run_grid(
+            runs,
+            force=args.force,
+            in_process=args.in_process,
+            threads=args.threads,
+            address=args.address,
+            num_cpus=args.num_cpus,
+        )
     doc = Path(args.doc)
     text = build_report(args, runs, doc.with_name("lambda_cvar.png"))
     atomic_write_text(doc, text + HAND_WRITTEN + "\n" + hand_written_part(doc), parents=True)

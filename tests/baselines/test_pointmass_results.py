@@ -100,46 +100,39 @@ def test_tiny_grid_writes_the_report(harness, datasets_root, tmp_path, capsys): 
     assert again.count(harness.HAND_WRITTEN) == 1 and again.count("| UDAC | ") == 1
 
 
-def test_jobs_run_children_with_logs(harness, datasets_root, tmp_path, capsys):  # noqa: F811
+def test_runs_go_to_ray_with_logs(harness, datasets_root, tmp_path, capsys):  # noqa: F811
+    pytest.importorskip("ray")
     extra = without(TINY, "--steps", "--eval-episodes") + ["--datasets-root", datasets_root]
     out = tmp_path / "grid"
     argv = ["--output", str(out), "--methods", "td3bc", "--seeds", "0,1", "--steps", "2",
-            "--eval-episodes", "2", "--lams", "", "--jobs", "2",
+            "--eval-episodes", "2", "--lams", "", "--num-cpus", "2",
             "--train-args", shlex.join([*extra, "--no-plots"])]  # fmt: skip
     assert harness.main(argv) == 0
     printed = capsys.readouterr().out.splitlines()
     progress = [line for line in printed if line.startswith("[")]
     assert sum("(output: " in line for line in progress) == 2
-    # Two starts and two ends, each on its own line even though the threads print concurrently.
+    # Two starts and two ends, each on its own line.
     assert sum(line.count("[") == 1 for line in progress) == 4
     for seed in (0, 1):
         folder = out / "td3bc" / f"seed{seed}"
         assert json.loads((folder / "results.json").read_text())["steps"] == 2
-        assert "CVaR_0.1" in (folder / "train.log").read_text()  # the child's printed table
+        assert "CVaR_0.1" in (folder / "train.log").read_text()  # the run's printed table
+        record = json.loads((folder / "run.json").read_text())
+        assert record["ray_resources"] == {"CPU": 1.0}  # --threads 1: one CPU per run
     # A failing run is reported with its log once every run has ended; finished runs are kept.
     bad = [*argv[: argv.index("--seeds")], "--seeds", "0,2", *argv[argv.index("--steps") :]]
-    bad[bad.index("--train-args") + 1] += " --label bogus"
+    bad[bad.index("--train-args") + 1] += " --dataset-id missing/none-v0"
     with pytest.raises(RuntimeError, match="1 of 1 runs failed"):
         harness.main(bad)
     printed = capsys.readouterr().out
     assert "kept " in printed and "train.log" in printed
-    assert "invalid choice" in (out / "td3bc" / "seed2" / "train.log").read_text()
-    with pytest.raises(SystemExit, match="--jobs"):
+    assert "missing/none-v0" in (out / "td3bc" / "seed2" / "train.log").read_text()
+    # A flag `udac train` refuses stops the grid before anything runs.
+    bad[bad.index("--train-args") + 1] += " --label bogus"
+    with pytest.raises(ValueError, match="refused"):
+        harness.main(bad)
+    with pytest.raises(SystemExit, match="--in-process"):
         harness.main([*argv, "--in-process"])
-    with pytest.raises(SystemExit, match="--jobs"):
-        harness.main([*argv[:-4], "--jobs", "0"])
-
-
-def test_one_job_also_logs_to_train_log(harness, datasets_root, tmp_path, capfd):  # noqa: F811
-    extra = without(TINY, "--steps", "--eval-episodes") + ["--datasets-root", datasets_root]
-    argv = ["--output", str(tmp_path), "--methods", "td3bc", "--seeds", "0", "--steps", "2",
-            "--eval-episodes", "2", "--lams", "", "--train-args", shlex.join([*extra, "--no-plots"])]  # fmt: skip
-    assert harness.main(argv) == 0
-    printed = capfd.readouterr().out
-    log = (tmp_path / "td3bc" / "seed0" / "train.log").read_text()
-    assert f"(output also in {tmp_path / 'td3bc' / 'seed0' / 'train.log'})" in printed
-    table = next(line for line in log.splitlines() if "CVaR_0.1" in line)  # the child's table
-    assert table in printed.splitlines()
 
 
 def test_an_interrupted_run_resumes_from_its_checkpoint(harness, datasets_root, tmp_path, capsys):  # noqa: F811
