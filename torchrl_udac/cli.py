@@ -649,34 +649,48 @@ def _make_logger(kind: str, output_dir: Path):
 
 def _train(config: TrainConfig) -> dict[str, Any]:
     """``udac train``: the run on ``config.threads`` torch threads; the caller's count is back
-    afterwards (a notebook or a grid run in one process keeps its own)."""
+    afterwards (a notebook or a grid run in one process keeps its own). Started by ``torchrun``,
+    the run is data-parallel over its processes (see :mod:`torchrl_udac.trainers.distributed`);
+    only rank 0 writes files and returns the results (the other ranks return ``{}``)."""
+    from torchrl_udac.trainers.distributed import DataParallel
+
     config.validate()  # before any dataset is built or file written
-    with torch_threads(config.threads):
-        return _train_validated(config)
+    parallel = DataParallel.from_env(config.device)
+    try:
+        parallel.share(config.batch_size)
+        with torch_threads(config.threads):
+            return _train_validated(config, parallel)
+    finally:
+        parallel.close()
 
 
-def _train_validated(config: TrainConfig) -> dict[str, Any]:
+def _train_validated(config: TrainConfig, parallel: Any = None) -> dict[str, Any]:
     from torchrl_udac.baselines import is_baseline, make_baseline
     from torchrl_udac.data import STEPS_KEY, build_dataset, dataset_digest, load_minari_buffer
     from torchrl_udac.data.relabel_buffer import relabel_buffer
     from torchrl_udac.trainers import OfflineTrainer, make_udac, seed_everything
+    from torchrl_udac.trainers.distributed import DataParallel
 
+    parallel = parallel or DataParallel()
+    main_rank = parallel.is_main
+    device = parallel.device(config.device)
     method = config.method_key
     baseline = is_baseline(method)
     output_dir = Path(config.output_dir)
     held = [name for name in ("checkpoint.pt", "results.json") if (output_dir / name).is_file()]
-    if held and not (config.resume or config.overwrite):
+    if held and not (config.resume or config.overwrite) and main_rank:
         raise FileExistsError(
             f"{output_dir} holds a run ({', '.join(held)}); pass --resume to continue it, "
             "--overwrite to start over and replace it, or another --output-dir."
         )
-    output_dir.mkdir(parents=True, exist_ok=True)
-    dataset_id = config.dataset_id or build_dataset(
-        config.recipe,
-        seed=config.dataset_seed,
-        budget=config.dataset_budget,
-        root=config.datasets_root,
-    )
+    with parallel.main_first():  # rank 0 makes the folder and builds the data the others read
+        output_dir.mkdir(parents=True, exist_ok=True)
+        dataset_id = config.dataset_id or build_dataset(
+            config.recipe,
+            seed=config.dataset_seed,
+            budget=config.dataset_budget,
+            root=config.datasets_root,
+        )
     from torchrl_udac.envs import reward_level
 
     env_id = config.env_id or _recipe_env(config.recipe)
@@ -691,9 +705,9 @@ def _train_validated(config: TrainConfig) -> dict[str, Any]:
     raw = config.reward_preset is not None
     buffer = load_minari_buffer(
         dataset_id,
-        batch_size=config.batch_size,
+        batch_size=parallel.share(config.batch_size),
         root=config.datasets_root,
-        device=config.device,
+        device=device,
         **({} if raw else prepare),
     )
     if raw:  # the same rule as the evaluation environment, drawn once before training
@@ -721,16 +735,16 @@ def _train_validated(config: TrainConfig) -> dict[str, Any]:
     if baseline:
         model_kwargs = config.baseline_kwargs()
         algorithm = make_baseline(method, obs_dim, act_dim, low, high, **model_kwargs)
-        loss = algorithm.loss.to(config.device)
+        loss = algorithm.loss.to(device)
         model_kwargs = {"method": method, **algorithm.config}
         method_kwargs: dict[str, Any] = {
             "stepper": algorithm.stepper,
-            "policy": algorithm.policy.to(config.device),
+            "policy": algorithm.policy.to(device),
         }
     else:
         model_kwargs = config.model_kwargs()
         _, _, loss = make_udac(obs_dim, act_dim, low, high, **model_kwargs)
-        loss = loss.to(config.device)
+        loss = loss.to(device)
         method_kwargs = {
             "classifier_pretrain_steps": config.pretrain_steps,
             "actor_warmup_steps": config.actor_warmup_steps,
@@ -740,10 +754,13 @@ def _train_validated(config: TrainConfig) -> dict[str, Any]:
             "tau": config.tau,
             "clip_grad_norm": config.clip_grad_norm,
         }
+    parallel.broadcast(loss)  # every rank starts from rank 0's networks
     stats = buffer.observation_stats
-    env = _make_eval_env(
-        env_id, config.reward_preset, config.device, stats, config.eval_num_envs, level
-    )
+    env = None  # rank 0 alone evaluates
+    if main_rank:
+        env = _make_eval_env(
+            env_id, config.reward_preset, device, stats, config.eval_num_envs, level
+        )
     try:
         history_file = output_dir / "eval_history.csv"
         trainer = OfflineTrainer(
@@ -751,15 +768,15 @@ def _train_validated(config: TrainConfig) -> dict[str, Any]:
             buffer,
             total_steps=config.steps,
             **method_kwargs,
-            seed=config.seed,
-            device=config.device,
-            logger=_make_logger(config.logger, output_dir),
+            seed=parallel.seed(config.seed),
+            device=device,
+            logger=_make_logger(config.logger, output_dir) if main_rank else None,
             log_interval=config.log_interval,
             eval_env=env,
-            eval_interval=config.eval_interval,
+            eval_interval=config.eval_interval if main_rank else 0,
             eval_episodes=config.eval_interval_episodes,
             eval_seed=config.eval_seed,
-            checkpoint_path=checkpoint,
+            checkpoint_path=checkpoint if main_rank else None,  # rank 0 alone writes
             checkpoint_interval=config.checkpoint_interval,
             config=asdict(config),
             extra={
@@ -776,15 +793,20 @@ def _train_validated(config: TrainConfig) -> dict[str, Any]:
                 "reward_level": level,
                 "observation_stats": None if stats is None else stats.to_dict(),
             },
-            progress_bar=config.progress,
+            progress_bar=config.progress and main_rank,
             on_evaluation=lambda step, result: _write_csv(history_file, trainer.evaluations),
         )
+        parallel.attach(trainer.stepper)  # gradients averaged over the ranks before each step
         if config.resume and checkpoint.is_file():
-            print(f"[udac] resuming {checkpoint} at step {trainer.resume()}")
-        # once a resume has been accepted, so that it describes the checkpoint
-        atomic_write_text(output_dir / "config.json", json.dumps(asdict(config), indent=1))
+            print(f"[udac] resuming {checkpoint} at step {trainer.resume(checkpoint)}")
+            if parallel.world_size > 1:  # each rank's own stream again, from the step resumed at
+                seed_everything(parallel.seed(config.seed, trainer.step))
+        if main_rank:  # once a resume has been accepted, so that it describes the checkpoint
+            atomic_write_text(output_dir / "config.json", json.dumps(asdict(config), indent=1))
         start_step = trainer.step
         run = trainer.train()
+        if not main_rank:
+            return {}
         rate = run["updates_per_second"]
         steps = f"{run['step']} steps"
         if start_step:  # a resumed run: this attempt's steps, time and rate
@@ -792,7 +814,8 @@ def _train_validated(config: TrainConfig) -> dict[str, Any]:
         print(f"[udac] {steps} in {run['wall_time']:.1f} s ({rate:.2f} updates/s)")
         result = trainer.evaluate(config.eval_episodes, record_observations=True)
     finally:
-        _close_keeping_threads(env)
+        if env is not None:
+            _close_keeping_threads(env)
     return _finish(
         result,
         env_id=env_id,

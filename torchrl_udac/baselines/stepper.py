@@ -87,6 +87,10 @@ class LossStepper(OptimizerStateMixin, OptimizationStepper):
         (1, True)
     """
 
+    #: Called with the parameters of the groups due, after the backward pass and before
+    #: clipping (``None``: nothing); see :attr:`~torchrl_udac.trainers.UDACStepper.gradient_hook`.
+    gradient_hook: Callable[[list[nn.Parameter]], None] | None = None
+
     def __init__(
         self,
         loss: LossModule,
@@ -140,6 +144,8 @@ class LossStepper(OptimizerStateMixin, OptimizationStepper):
         for optimizer in self.optimizers.values():
             optimizer.zero_grad(set_to_none=True)
         torch.stack([t.sum() for t in terms]).sum().backward()
+        if self.gradient_hook is not None:
+            self.gradient_hook([p for name in due for p in self.groups[name].parameters])
         metrics: dict[str, torch.Tensor] = {}
         for name in due:
             group = self.groups[name]

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any
 
 import torch
@@ -103,6 +104,11 @@ class UDACStepper(OptimizerStateMixin, OptimizationStepper):
         (1, ['loss_actor', 'loss_diffusion', 'loss_qvalue'])
     """
 
+    #: Called with the parameters of the groups about to step, after each backward pass and
+    #: before clipping (``None``: nothing); data-parallel runs average the gradients over their
+    #: ranks here (:func:`~torchrl_udac.trainers.distributed.average_gradients`).
+    gradient_hook: Callable[[list[nn.Parameter]], None] | None = None
+
     def __init__(
         self,
         loss: UDACLoss,
@@ -179,6 +185,8 @@ class UDACStepper(OptimizerStateMixin, OptimizationStepper):
         for group in groups:
             self.optimizers[group].zero_grad(set_to_none=True)
         value.backward()
+        if self.gradient_hook is not None:
+            self.gradient_hook([p for group in groups for p in self.param_groups[group]])
         norms = [clip_gradients(self.param_groups[group], self.clip_grad_norm) for group in groups]
         for group in groups:
             self.optimizers[group].step()
