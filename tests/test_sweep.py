@@ -110,7 +110,8 @@ def test_without_ray_the_command_says_how_to_get_it(tmp_path, monkeypatch):
 
 def test_ray_init_arguments(monkeypatch):
     monkeypatch.delenv("RAY_ADDRESS", raising=False)
-    assert ray_init_kwargs(None, 3)["num_cpus"] == 3
+    local = {"num_cpus": 3, "include_dashboard": False, "log_to_driver": False}
+    assert ray_init_kwargs(None, 3) == local
     monkeypatch.setenv("RAY_ADDRESS", "head:6379")
     assert ray_init_kwargs(None, None) == {"address": "head:6379", "log_to_driver": False}
     with pytest.raises(ValueError, match="--num-cpus"):

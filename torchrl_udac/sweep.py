@@ -87,8 +87,6 @@ def ray_init_kwargs(address: str | None, num_cpus: int | None) -> dict[str, Any]
     each cell's ``train.log``.
 
     Examples:
-        >>> ray_init_kwargs(None, 2) if "RAY_ADDRESS" not in os.environ else None
-        {'num_cpus': 2, 'include_dashboard': False, 'log_to_driver': False}
         >>> ray_init_kwargs("ray://head:10001", None)
         {'address': 'ray://head:10001', 'log_to_driver': False}
     """
