@@ -152,18 +152,32 @@ def test_two_gloo_ranks_take_the_step_of_one_process(tmp_path):
         assert record["diffs"] == [0.0, 0.0, 0.0] and record["moved"] > 0
 
 
-def _train_worker(rank: int, world: int, port: int, argv: list[str], out: str) -> None:
+def _train_worker(rank: int, world: int, port: int, runs: list[list[str]], out: str) -> None:
+    """``udac train`` with each argument list of ``runs`` in turn, in one process group (as
+    ``torchrun`` would start each); records the steps at which each rank saved a checkpoint."""
     import torchrl_udac.trainers.offline as offline
     from torchrl_udac.cli import main
 
+    _init(rank, world, port)
     os.environ.update(WORLD_SIZE=str(world), RANK=str(rank), LOCAL_RANK=str(rank))
-    os.environ.update(MASTER_ADDR="127.0.0.1", MASTER_PORT=str(port))
-    torch.set_num_threads(1)
-    saved = []
     write = offline.save_checkpoint
-    offline.save_checkpoint = lambda path, **kw: saved.append(kw["step"]) or write(path, **kw)
-    assert main(argv) == 0
-    (Path(out) / f"saved{rank}.json").write_text(json.dumps(saved))
+    try:
+        for index, argv in enumerate(runs):
+            saved: list[int] = []
+
+            def recording(path, saved=saved, **kw):
+                saved.append(kw["step"])
+                return write(path, **kw)
+
+            offline.save_checkpoint = recording
+            assert main(argv) == 0
+            (Path(out) / f"saved{index}-{rank}.json").write_text(json.dumps(saved))
+            dist.barrier()
+            if rank == 0 and index == 0:  # the first run stands for an interrupted attempt
+                Path(argv[argv.index("--output-dir") + 1], "results.json").unlink()
+            dist.barrier()
+    finally:
+        dist.destroy_process_group()
 
 
 def test_udac_train_on_two_ranks_writes_once_and_resumes(datasets_root, tmp_path, capfd):  # noqa: F811
@@ -174,20 +188,13 @@ def test_udac_train_on_two_ranks_writes_once_and_resumes(datasets_root, tmp_path
     argv = ["train", *TINY, "--datasets-root", datasets_root, "--output-dir", str(run),
             "--no-plots", "--method", "td3bc", "--batch-size", "8"]  # fmt: skip
     cut = [*argv[: argv.index("--steps") + 1], "2", *argv[argv.index("--steps") + 2 :]]
-    mp.spawn(_train_worker, args=(2, _free_port(), cut, str(tmp_path)), nprocs=2, join=True)
+    runs = [cut, [*argv, "--resume"]]
+    mp.spawn(_train_worker, args=(2, _free_port(), runs, str(tmp_path)), nprocs=2, join=True)
+    saved = {name: json.loads((tmp_path / f"saved{name}.json").read_text())
+             for name in ("0-0", "0-1", "1-0", "1-1")}  # fmt: skip
     # Rank 0 wrote the checkpoints (every 2 steps, and at the end); rank 1 none.
-    assert json.loads((tmp_path / "saved0.json").read_text()) == [2, 2]
-    assert json.loads((tmp_path / "saved1.json").read_text()) == []
-    assert load_checkpoint(run / "checkpoint.pt")["step"] == 2
-    (run / "results.json").unlink()
-    mp.spawn(
-        _train_worker,
-        args=(2, _free_port(), [*argv, "--resume"], str(tmp_path)),
-        nprocs=2,
-        join=True,
-    )
+    assert saved == {"0-0": [2, 2], "0-1": [], "1-0": [4, 4], "1-1": []}
     assert capfd.readouterr().out.count("resuming") == 2  # both ranks read the checkpoint
-    assert json.loads((tmp_path / "saved0.json").read_text()) == [4, 4]
-    assert json.loads((tmp_path / "saved1.json").read_text()) == []
+    assert load_checkpoint(run / "checkpoint.pt")["step"] == 4
     results = json.loads((run / "results.json").read_text())
     assert results["steps"] == 4 and results["config"]["batch_size"] == 8
