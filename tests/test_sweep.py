@@ -151,6 +151,14 @@ def test_a_two_by_two_grid_on_a_local_ray(local_ray, datasets_root, tmp_path, ca
     assert "Seeds per row: TD3+BC 2 (0, 1); UDAC 2 (0, 1)." in printed
     assert (out / "report.md").read_text() in printed
 
+    # A cell is the `udac train` its command says: run here, it gives the same returns.
+    direct = ["train", "--threads", "1", *shlex.split(train), "--method", "td3bc", "--seed", "1",
+              "--output-dir", str(tmp_path / "direct")]  # fmt: skip
+    assert main(direct) == 0
+    capsys.readouterr()
+    alone = json.loads((tmp_path / "direct" / "results.json").read_text())
+    assert alone["returns"] == results[out / "td3bc" / "seed1"]["returns"]
+
     # A rerun keeps every finished cell and runs nothing.
     stamps = {f: (f / "results.json").stat().st_mtime_ns for f in folders}
     assert main(argv) == 0
