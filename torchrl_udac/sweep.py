@@ -531,7 +531,16 @@ def _setting(text: str) -> tuple[str, list[str]]:
 
 def add_sweep_parser(subparsers: Any) -> argparse.ArgumentParser:
     """Adds the ``sweep`` command to the ``udac`` sub-parsers."""
-    parser = subparsers.add_parser("sweep", help="a grid of `udac train` runs on Ray")
+    parser = subparsers.add_parser(
+        "sweep",
+        help="a grid of `udac train` runs on Ray",
+        description=(
+            "Runs every cell of a grid (methods x datasets x flag values x seeds) as one "
+            "`udac train` in its own Ray task and folder, keeps finished cells, and prints the "
+            "risk table, mean (std) over seeds. A grid file is a TOML or JSON table of "
+            "`udac train` fields: a list is an axis, a single value goes to every run."
+        ),
+    )
     parser.add_argument("grid", nargs="?", default=None, help="a grid file (.toml or .json)")
     parser.add_argument("--methods", type=_list, default=None, help="e.g. udac,iql")
     parser.add_argument("--seeds", type=_list, default=None, help="e.g. 0,1,2,3,4")
