@@ -10,6 +10,8 @@
 * ``udac evaluate --checkpoint FILE``: evaluate a checkpoint written by ``udac train``.
 * ``udac report RUN_DIR ...``: the risk table (mean (std) over runs of the same method) and the
   learning curves of finished runs.
+* ``udac sweep``: a grid of ``udac train`` runs on Ray, and its risk table (see
+  :mod:`torchrl_udac.sweep`).
 """
 
 from __future__ import annotations
@@ -599,6 +601,10 @@ def build_parser() -> argparse.ArgumentParser:
     report.add_argument("runs", nargs="+", help="run directories of `udac train`")
     report.add_argument("--output-dir", default=None, help="where to write the report")
     report.add_argument("--plots", action=argparse.BooleanOptionalAction, default=True)
+
+    from torchrl_udac.sweep import add_sweep_parser
+
+    add_sweep_parser(sub)
     return parser
 
 
@@ -851,12 +857,21 @@ def _train(config: TrainConfig) -> dict[str, Any]:
     """``udac train``: the run on ``config.threads`` torch threads, holding the lock of its
     ``--output-dir``; the caller's count is back afterwards (a notebook or a grid run in one
     process keeps its own). A SIGTERM ends the run like a Ctrl-C (``SystemExit``), so that the
-    dataset's scratch copy is removed and the lock released."""
+    dataset's scratch copy is removed and the lock released. Started by ``torchrun``, the run is
+    data-parallel over its processes (see :mod:`torchrl_udac.trainers.distributed`); only rank 0
+    holds the lock, writes files and returns the results (the other ranks return ``{}``)."""
     from torchrl_udac._run_folder import lock_run_folder
+    from torchrl_udac.trainers.distributed import DataParallel
 
     config.validate()  # before any dataset is built or file written
-    with _terminate_cleanly(), torch_threads(config.threads), lock_run_folder(config.output_dir):
-        return _train_validated(config)
+    parallel = DataParallel.from_env(config.device)
+    try:
+        parallel.share(config.batch_size)
+        lock = lock_run_folder(config.output_dir) if parallel.is_main else contextlib.nullcontext()
+        with _terminate_cleanly(), torch_threads(config.threads), lock:
+            return _train_validated(config, parallel)
+    finally:
+        parallel.close()
 
 
 @contextlib.contextmanager
@@ -879,7 +894,7 @@ def _terminate_cleanly() -> Iterator[None]:
         signal.signal(signal.SIGTERM, before)
 
 
-def _train_validated(config: TrainConfig) -> dict[str, Any]:
+def _train_validated(config: TrainConfig, parallel: Any = None) -> dict[str, Any]:
     from torchrl_udac._run_folder import set_aside
     from torchrl_udac.baselines import is_baseline, make_baseline
     from torchrl_udac.data import (
@@ -891,12 +906,16 @@ def _train_validated(config: TrainConfig) -> dict[str, Any]:
     )
     from torchrl_udac.data.relabel_buffer import relabel_buffer
     from torchrl_udac.trainers import OfflineTrainer, load_checkpoint, make_udac, seed_everything
+    from torchrl_udac.trainers.distributed import DataParallel
 
+    parallel = parallel or DataParallel()
+    main_rank = parallel.is_main
+    device = parallel.device(config.device)
     method = config.method_key
     baseline = is_baseline(method)
     output_dir = Path(config.output_dir)
     held = [name for name in ("checkpoint.pt", "results.json") if (output_dir / name).is_file()]
-    if held and not (config.resume or config.overwrite):
+    if held and not (config.resume or config.overwrite) and main_rank:
         raise FileExistsError(
             f"{output_dir} holds a run ({', '.join(held)}); pass --resume to continue it, "
             "--overwrite to start over and replace it, or another --output-dir."
@@ -909,12 +928,13 @@ def _train_validated(config: TrainConfig) -> dict[str, Any]:
         _check_resumable(checkpoint, payload["config"], payload["step"], config)
         trained_on = payload["extra"].get("dataset_sha256")
         del payload
-    dataset_id = config.dataset_id or build_dataset(
-        config.recipe,
-        seed=config.dataset_seed,
-        budget=config.dataset_budget,
-        root=config.datasets_root,
-    )
+    with parallel.main_first():  # rank 0 builds the data the others read
+        dataset_id = config.dataset_id or build_dataset(
+            config.recipe,
+            seed=config.dataset_seed,
+            budget=config.dataset_budget,
+            root=config.datasets_root,
+        )
     from torchrl_udac.envs import reward_level
 
     env_id = config.env_id or _recipe_env(config.recipe)
@@ -929,9 +949,9 @@ def _train_validated(config: TrainConfig) -> dict[str, Any]:
     raw = config.reward_preset is not None
     buffer = load_minari_buffer(
         dataset_id,
-        batch_size=config.batch_size,
+        batch_size=parallel.share(config.batch_size),
         root=config.datasets_root,
-        device=config.device,
+        device=device,
         **({} if raw else prepare),
     )
     if raw:  # the same rule as the evaluation environment, drawn once before training
@@ -956,26 +976,29 @@ def _train_validated(config: TrainConfig) -> dict[str, Any]:
     low = torch.as_tensor(space.low, dtype=torch.float32) if space is not None else -1.0
     high = torch.as_tensor(space.high, dtype=torch.float32) if space is not None else 1.0
     stats = buffer.observation_stats
-    env = _make_eval_env(
-        env_id, config.reward_preset, config.device, stats, config.eval_num_envs, level
-    )
+    env = None  # rank 0 alone evaluates
+    if main_rank:
+        env = _make_eval_env(
+            env_id, config.reward_preset, device, stats, config.eval_num_envs, level
+        )
     try:
-        check_dataset_matches_env(buffer, env)  # before any network is built or step taken
+        if env is not None:  # before any network is built or step taken (rank 0 checks)
+            check_dataset_matches_env(buffer, env)
         seed_everything(config.seed)
         if baseline:
             model_kwargs = config.baseline_kwargs()
             algorithm = make_baseline(method, obs_dim, act_dim, low, high, **model_kwargs)
             algorithm.stepper.check_finite_every = config.check_finite_every
-            loss = algorithm.loss.to(config.device)
+            loss = algorithm.loss.to(device)
             model_kwargs = {"method": method, **algorithm.config}
             method_kwargs: dict[str, Any] = {
                 "stepper": algorithm.stepper,
-                "policy": algorithm.policy.to(config.device),
+                "policy": algorithm.policy.to(device),
             }
         else:
             model_kwargs = config.model_kwargs()
             _, _, loss = make_udac(obs_dim, act_dim, low, high, **model_kwargs)
-            loss = loss.to(config.device)
+            loss = loss.to(device)
             method_kwargs = {
                 "classifier_pretrain_steps": config.pretrain_steps,
                 "actor_warmup_steps": config.actor_warmup_steps,
@@ -986,7 +1009,8 @@ def _train_validated(config: TrainConfig) -> dict[str, Any]:
                 "clip_grad_norm": config.clip_grad_norm,
                 "check_finite_every": config.check_finite_every,
             }
-        if config.overwrite:  # the old run's files go before the new run writes any
+        parallel.broadcast(loss)  # every rank starts from rank 0's networks
+        if config.overwrite and main_rank:  # the old run's files go before the new run's
             moved = set_aside(output_dir)
             if moved is not None:
                 print(f"[udac] --overwrite: the previous run's files are now in {moved}")
@@ -996,15 +1020,15 @@ def _train_validated(config: TrainConfig) -> dict[str, Any]:
             buffer,
             total_steps=config.steps,
             **method_kwargs,
-            seed=config.seed,
-            device=config.device,
-            logger=_make_logger(config.logger, output_dir),
+            seed=parallel.seed(config.seed),
+            device=device,
+            logger=_make_logger(config.logger, output_dir) if main_rank else None,
             log_interval=config.log_interval,
             eval_env=env,
-            eval_interval=config.eval_interval,
+            eval_interval=config.eval_interval if main_rank else 0,
             eval_episodes=config.eval_interval_episodes,
             eval_seed=config.eval_seed,
-            checkpoint_path=checkpoint,
+            checkpoint_path=checkpoint if main_rank else None,  # rank 0 alone writes
             checkpoint_interval=config.checkpoint_interval,
             config=asdict(config),
             extra={
@@ -1021,15 +1045,20 @@ def _train_validated(config: TrainConfig) -> dict[str, Any]:
                 "reward_level": level,
                 "observation_stats": None if stats is None else stats.to_dict(),
             },
-            progress_bar=config.progress,
+            progress_bar=config.progress and main_rank,
             on_evaluation=lambda step, result: _write_csv(history_file, trainer.evaluations),
         )
+        parallel.attach(trainer.stepper)  # gradients averaged over the ranks before each step
         if resuming:
-            print(f"[udac] resuming {checkpoint} at step {trainer.resume()}")
-        # once a resume has been accepted, so that it describes the checkpoint
-        atomic_write_text(output_dir / "config.json", json.dumps(asdict(config), indent=1))
+            print(f"[udac] resuming {checkpoint} at step {trainer.resume(checkpoint)}")
+            if parallel.world_size > 1:  # each rank's own stream again, from the step resumed at
+                seed_everything(parallel.seed(config.seed, trainer.step))
+        if main_rank:  # once a resume has been accepted, so that it describes the checkpoint
+            atomic_write_text(output_dir / "config.json", json.dumps(asdict(config), indent=1))
         start_step = trainer.step
         run = trainer.train()
+        if not main_rank:
+            return {}
         rate = run["updates_per_second"]
         steps = f"{run['step']} steps"
         if start_step:  # a resumed run: this attempt's steps, time and rate
@@ -1037,9 +1066,11 @@ def _train_validated(config: TrainConfig) -> dict[str, Any]:
         print(f"[udac] {steps} in {run['wall_time']:.1f} s ({rate:.2f} updates/s)")
         result = trainer.evaluate(config.eval_episodes, record_observations=True)
     except BaseException:
-        _close_keeping_threads(env, quiet=True)  # the error that stopped the run is the one shown
+        if env is not None:  # the error that stopped the run is the one shown
+            _close_keeping_threads(env, quiet=True)
         raise
-    _close_keeping_threads(env)
+    if env is not None:
+        _close_keeping_threads(env)
     return _finish(
         result,
         env_id=env_id,
@@ -1255,6 +1286,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.command == "evaluate":
         _evaluate(args)
         return 0
+    if args.command == "sweep":
+        from torchrl_udac.sweep import run_sweep
+
+        return run_sweep(args)
     _report(args)
     return 0
 
