@@ -84,6 +84,7 @@ class GuidedDiffusionBCLoss(CarriesItsNetworks, TorchRLConventions, LossModule):
 
     tensor_keys: _AcceptedKeys
     default_keys = _AcceptedKeys
+    _labels_checked = False  # on an accelerator, whether a batch's labels were checked
 
     _carried_networks = ("behavior_network", "classifier_network")
     behavior_network: DiffusionBehaviorModel
@@ -141,15 +142,21 @@ class GuidedDiffusionBCLoss(CarriesItsNetworks, TorchRLConventions, LossModule):
     def classifier_loss(
         self, tensordict: TensorDictBase, noisy_action: torch.Tensor, step: torch.Tensor
     ) -> tuple[torch.Tensor, dict]:
-        """Cross-entropy of the classifier's prediction of the label from the noisy action."""
+        """Cross-entropy of the classifier's prediction of the label from the noisy action.
+
+        The labels' range is checked on every CPU batch; on an accelerator, where the check
+        would wait for the device, on the first batch only."""
         obs = get_key(tensordict, self.tensor_keys.observation)
         label = get_key(tensordict, self.tensor_keys.label).reshape(obs.shape[:-1]).long()
         num_classes = self.classifier_network.num_classes
-        if label.numel() and (label.min() < 0 or label.max() >= num_classes):
-            raise ValueError(
-                f"Guidance labels must lie in [0, {num_classes - 1}] for a {num_classes}-class "
-                f"classifier; got values in [{int(label.min())}, {int(label.max())}]."
-            )
+        if label.numel() and (label.device.type == "cpu" or not self._labels_checked):
+            low, high = (int(v) for v in torch.aminmax(label))
+            if low < 0 or high >= num_classes:
+                raise ValueError(
+                    f"Guidance labels must lie in [0, {num_classes - 1}] for a {num_classes}-"
+                    f"class classifier; got values in [{low}, {high}]."
+                )
+            self._labels_checked = True
         logits = self.classifier_network(noisy_action.detach(), step, obs)
         loss = F.cross_entropy(logits.flatten(0, -2), label.flatten(), reduction="none")
         loss = loss.view(label.shape)

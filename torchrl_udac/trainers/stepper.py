@@ -46,8 +46,8 @@ def clip_gradients(parameters: list[nn.Parameter], max_norm: float | None) -> to
     params = [p for p in parameters if p.grad is not None]
     if not params:
         return torch.zeros(())
-    if max_norm is None:
-        return torch.linalg.vector_norm(torch.stack([p.grad.norm() for p in params]))
+    if max_norm is None:  # one foreach pass over the gradients, as clip_grad_norm_ does
+        return torch.linalg.vector_norm(torch.stack(torch._foreach_norm([p.grad for p in params])))
     return nn.utils.clip_grad_norm_(params, max_norm)
 
 
