@@ -170,3 +170,12 @@ def test_passes_the_gymnasium_env_checker():
 def test_negative_magnitudes_raise(name):
     with pytest.raises(ValueError, match=f"{name} must be a non-negative number"):
         RiskyAntEnv(**{name: -1.0})
+
+
+def test_metadata_lists_the_render_modes_mujoco_env_checks():
+    # MujocoEnv.__init__ of Gymnasium 1.0 and 1.1 asserts that the metadata lists exactly the
+    # modes of its renderer, those of Gymnasium's own Ant.
+    from gymnasium.envs.mujoco.ant_v5 import AntEnv
+
+    assert RiskyAntEnv.metadata["render_modes"] == AntEnv.metadata["render_modes"]
+    assert RiskyAntEnv().metadata["render_modes"] == AntEnv.metadata["render_modes"]

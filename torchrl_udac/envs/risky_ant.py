@@ -30,6 +30,7 @@ from typing import Any
 import mujoco
 import numpy as np
 from gymnasium import utils
+from gymnasium.envs.mujoco.ant_v5 import AntEnv
 from gymnasium.envs.mujoco.mujoco_env import MujocoEnv, expand_model_path
 from gymnasium.spaces import Box
 
@@ -53,6 +54,11 @@ RESET_NOISE_SCALE = 0.1
 CONTACT_FORCE_RANGE = (-1.0, 1.0)
 HORIZON = 200
 OBSERVATION_DIM = 113
+#: The render modes of Gymnasium's own Ant. ``MujocoEnv.__init__`` of Gymnasium 1.0 and 1.1
+#: asserts that an environment's metadata lists exactly its renderer's modes (1.1 adds
+#: ``"rgbd_tuple"``); later versions check nothing. Risky Ant itself is not rendered
+#: (``render_mode`` stays ``None``).
+RENDER_MODES = list(AntEnv.metadata["render_modes"])
 
 
 def risky_ant_xml(
@@ -160,7 +166,10 @@ class RiskyAntEnv(MujocoEnv, utils.EzPickle):
         ((113,), dtype('float32'), np.float32(-30.0), np.float32(30.0))
     """
 
-    metadata = {"render_modes": [], "render_fps": int(round(1.0 / (TIMESTEP * FRAME_SKIP)))}
+    metadata = {
+        "render_modes": RENDER_MODES,
+        "render_fps": int(round(1.0 / (TIMESTEP * FRAME_SKIP))),
+    }
 
     def __init__(
         self,
@@ -220,7 +229,7 @@ class RiskyAntEnv(MujocoEnv, utils.EzPickle):
         self._xml = risky_ant_xml(timestep=timestep, ctrl_limit=ctrl_limit, gear=gear)
         # The instance metadata must agree with dt (MujocoEnv checks render_fps against it).
         self.metadata = {
-            "render_modes": [],
+            "render_modes": list(RENDER_MODES),
             "render_fps": int(round(1.0 / (timestep * frame_skip))),
         }
         MujocoEnv.__init__(self, "ant.xml", int(frame_skip), observation_space=None)
