@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import gc
 import json
+import sys
 
 import numpy as np
 import pytest
@@ -125,6 +126,43 @@ def test_collect_reuses_a_stored_dataset(datasets_root, capsys):
     assert f"data digest (SHA-256 of the arrays): {digest}" in captured.err
     build = build_environment()
     assert f"torch {build['torch']}, CPU kernels {build['cpu_capability']}" in captured.err
+
+
+def test_train_without_matplotlib_skips_the_figures(datasets_root, tmp_path, monkeypatch, capsys):
+    for name in ("matplotlib", "matplotlib.figure", "matplotlib.backends.backend_agg"):
+        monkeypatch.setitem(sys.modules, name, None)  # `import matplotlib` raises ImportError
+    run = tmp_path / "run"
+    argv = ["train", *TINY, "--datasets-root", datasets_root, "--output-dir", str(run)]
+    assert main(argv) == 0
+    out = capsys.readouterr().out
+    assert out.count("matplotlib is not installed: figures skipped") == 1
+    assert (run / "results.json").is_file() and (run / "results.md").is_file()
+    assert not list(run.glob("*.png"))
+    assert main(["report", str(run), "--output-dir", str(tmp_path / "rep")]) == 0
+    assert "figures skipped" in capsys.readouterr().out
+
+
+def test_the_final_evaluation_runs_its_episodes_as_one_batch(datasets_root, tmp_path, monkeypatch):
+    from torchrl_udac.trainers import offline
+
+    calls = []
+    real = offline.evaluate_policy
+
+    def recording(env, policy, **kwargs):
+        calls.append((tuple(env.batch_size), kwargs["num_episodes"]))
+        return real(env, policy, **kwargs)
+
+    monkeypatch.setattr(offline, "evaluate_policy", recording)
+    run = tmp_path / "run"
+    assert TINY[-2] == "--eval-num-envs"
+    flags = TINY[:-2]  # the default: one environment per episode
+    argv = ["train", *flags, "--eval-episodes", "3", "--eval-interval-episodes", "2"]
+    assert main([*argv, "--datasets-root", datasets_root, "--output-dir", str(run)]) == 0
+    assert calls == [((2,), 2), ((2,), 2), ((3,), 3)]  # periodic, periodic, final
+    assert main(["evaluate", "--checkpoint", str(run / "checkpoint.pt"), "--no-plots"]) == 0
+    evaluation = json.loads((run / "evaluation" / "results.json").read_text())
+    recorded = json.loads((run / "results.json").read_text())["returns"]
+    assert evaluation["returns"] == pytest.approx(recorded)
 
 
 def test_every_recipe_has_its_evaluation_environment():

@@ -1,8 +1,9 @@
 """The ``udac`` command line: build datasets, train, evaluate and report.
 
 * ``udac collect <recipe>``: build a dataset recipe (see :data:`torchrl_udac.data.RECIPES`).
-* ``udac train``: the default job is Risky PointMass end to end: build the dataset if it is not
-  cached, train UDAC (or, with ``--method``, one of its ablations ``udac-neutral`` and
+* ``udac train``: the default job is Risky PointMass end to end: load the dataset build that
+  ships with the package (:mod:`torchrl_udac.data.shipped`; other recipes, seeds and budgets are
+  built if they are not cached), train UDAC (or, with ``--method``, one of its ablations ``udac-neutral`` and
   ``udac-noguidance`` or one of TorchRL's ``iql``, ``cql``, ``td3bc``), evaluate 100 episodes, print the risk table (mean, median, CVaR_0.1,
   violations, duration) and write the figures (trajectories, return histogram, learning
   curves) and ``results.json`` into ``--output-dir``. Every field of :class:`TrainConfig` is a
@@ -62,6 +63,11 @@ class TrainConfig:
         dataset_budget: the recipe's budget (``None``: the benchmark's).
         dataset_seed: seed of the recipe.
         datasets_root: Minari datasets root (default ``$MINARI_DATASETS_PATH`` or ``~/.minari``).
+        dataset_source: where the recipe's data come from: ``shipped`` (default) trains on the
+            build that ships with the package, and builds nothing, where one ships for the
+            recipe, seed and budget (Risky PointMass, seed 0, the recipe's budget), and otherwise
+            builds the recipe; ``recipe`` builds the recipe locally (or reuses a local build)
+            even so. See :func:`~torchrl_udac.data.resolve_dataset`.
         env_id: evaluation environment (default: the recipe's environment).
         reward_preset: stochastic-reward preset (``paper`` or ``oraac``, MuJoCo tasks): the
             training data is relabelled once with it (penalties drawn with ``dataset_seed``)
@@ -126,7 +132,10 @@ class TrainConfig:
         eval_interval_episodes: episodes of each periodic evaluation.
         eval_seed: seed of every evaluation.
         eval_num_envs: environments stepped together during evaluation (one batched policy call
-            per step; each contributes a fixed share of the episodes).
+            per step; each contributes a fixed share of the episodes). ``None`` (the default):
+            on Risky PointMass and Risky Ant one per episode, so that each evaluation (the final
+            100 episodes included) runs as one batch, and 10 on other tasks (see
+            :func:`~torchrl_udac.evaluation.make_evaluation_env`).
         log_interval: steps between logged training records.
         logger: TorchRL logger: ``csv`` (default, no extra install), ``tensorboard`` or ``wandb``
             (each needs its package installed).
@@ -145,6 +154,7 @@ class TrainConfig:
     dataset_budget: int | None = None
     dataset_seed: int = 0
     datasets_root: str | None = None
+    dataset_source: str = "shipped"
     env_id: str | None = None
     reward_preset: str | None = None
     method: str = "udac"
@@ -186,7 +196,7 @@ class TrainConfig:
     eval_interval: int = 50
     eval_interval_episodes: int = 10
     eval_seed: int = 1000
-    eval_num_envs: int = 10
+    eval_num_envs: int | None = None
     log_interval: int = 10
     logger: str = "csv"
     checkpoint_interval: int = 50
@@ -223,6 +233,10 @@ class TrainConfig:
         """
         from torchrl_udac.baselines import is_baseline
 
+        if self.dataset_source not in _DATASET_SOURCES:
+            raise ValueError(
+                f"--dataset-source must be one of {_DATASET_SOURCES}, got {self.dataset_source!r}."
+            )
         if self.threads is not None and self.threads < 0:
             raise ValueError(
                 f"--threads must be positive (or 0: keep the current count), got {self.threads}."
@@ -325,6 +339,7 @@ _LABELS = ("top_return", "no_risk", "none")
 _LOGGERS = ("csv", "tensorboard", "wandb")
 _ESTIMATORS = ("sample", "weights")  # as DistortedActorLoss accepts them
 _CRITIC_REDUCTIONS = ("min", "first")
+_DATASET_SOURCES = ("shipped", "recipe")  # as resolve_dataset accepts them
 
 
 def _add_config_flags(parser: argparse.ArgumentParser) -> None:
@@ -336,6 +351,7 @@ def _add_config_flags(parser: argparse.ArgumentParser) -> None:
             "logger": _LOGGERS,
             "estimator": _ESTIMATORS,
             "critic_reduction": _CRITIC_REDUCTIONS,
+            "dataset_source": _DATASET_SOURCES,
         },
         help={
             "method": (
@@ -441,21 +457,22 @@ def _make_eval_env(
     reward_preset: str | None,
     device: str,
     stats: Any,
-    num_envs: int = 1,
+    num_envs: int | None = 1,
     level: str = "medium",
+    episodes: int = 1,
 ):
-    from torchrl.envs import SerialEnv, TransformedEnv
+    """The evaluation environment of ``episodes`` episodes (``num_envs``: ``--eval-num-envs``)."""
+    from torchrl_udac.evaluation import make_evaluation_env
 
-    from torchrl_udac.data import observation_norm_transform
-    from torchrl_udac.envs import make_env
-
-    if num_envs < 1:
-        raise ValueError(f"--eval-num-envs must be at least 1, got {num_envs}.")
-    factory = partial(make_env, env_id, reward_preset=reward_preset, level=level, device=device)
-    env = factory() if num_envs == 1 else SerialEnv(num_envs, factory)
-    if stats is not None:
-        env = TransformedEnv(env, observation_norm_transform(stats))
-    return env
+    return make_evaluation_env(
+        env_id,
+        num_episodes=episodes,
+        num_envs=num_envs,
+        reward_preset=reward_preset,
+        level=level,
+        device=device,
+        observation_stats=stats,
+    )
 
 
 @contextmanager
@@ -570,7 +587,9 @@ def _finish(
     output_dir.mkdir(parents=True, exist_ok=True)
     atomic_write_text(output_dir / "results.json", json.dumps(summary, indent=1))
     table.write(output_dir / "results.md")
-    if plots:
+    from torchrl_udac.evaluation import plotting_available
+
+    if plots and plotting_available():
         from torchrl_udac.envs import NAVIGATION_TASKS
         from torchrl_udac.evaluation import (
             plot_learning_curves,
@@ -598,13 +617,18 @@ def _finish(
 
 # ---------------------------------------------------------------------------------- commands
 def _collect(args: argparse.Namespace) -> int:
-    from torchrl_udac.data import build_dataset
+    from torchrl_udac.data import build_dataset, dataset_digest
+    from torchrl_udac.data.shipped import shipped_comparison
 
     dataset_id = build_dataset(
         args.recipe, seed=args.seed, budget=args.budget, root=args.datasets_root, force=args.force
     )
     for line in _provenance_lines(dataset_id, args.datasets_root):
         print(line, file=sys.stderr)
+    digest = dataset_digest(dataset_id, args.datasets_root)
+    shipped = shipped_comparison(args.recipe, seed=args.seed, budget=args.budget, digest=digest)
+    if shipped is not None:
+        print(shipped, file=sys.stderr)
     print(dataset_id)
     return 0
 
@@ -651,7 +675,7 @@ def _train(config: TrainConfig) -> dict[str, Any]:
 
 def _train_validated(config: TrainConfig) -> dict[str, Any]:
     from torchrl_udac.baselines import is_baseline, make_baseline
-    from torchrl_udac.data import STEPS_KEY, build_dataset, dataset_digest, load_minari_buffer
+    from torchrl_udac.data import STEPS_KEY, dataset_digest, load_minari_buffer, resolve_dataset
     from torchrl_udac.data.relabel_buffer import relabel_buffer
     from torchrl_udac.trainers import OfflineTrainer, make_udac, seed_everything
 
@@ -665,11 +689,12 @@ def _train_validated(config: TrainConfig) -> dict[str, Any]:
             "--overwrite to start over and replace it, or another --output-dir."
         )
     output_dir.mkdir(parents=True, exist_ok=True)
-    dataset_id = config.dataset_id or build_dataset(
+    dataset_id = config.dataset_id or resolve_dataset(
         config.recipe,
         seed=config.dataset_seed,
         budget=config.dataset_budget,
         root=config.datasets_root,
+        source=config.dataset_source,
     )
     from torchrl_udac.envs import reward_level
 
@@ -735,9 +760,11 @@ def _train_validated(config: TrainConfig) -> dict[str, Any]:
             "clip_grad_norm": config.clip_grad_norm,
         }
     stats = buffer.observation_stats
-    env = _make_eval_env(
-        env_id, config.reward_preset, config.device, stats, config.eval_num_envs, level
+    eval_env = partial(
+        _make_eval_env, env_id, config.reward_preset, config.device, stats, config.eval_num_envs
     )
+    env = eval_env(level, episodes=config.eval_interval_episodes)
+    final_env = None
     try:
         history_file = output_dir / "eval_history.csv"
         trainer = OfflineTrainer(
@@ -784,9 +811,12 @@ def _train_validated(config: TrainConfig) -> dict[str, Any]:
         if start_step:  # a resumed run: this attempt's steps, time and rate
             steps = f"{run['step'] - start_step} steps (from step {start_step} to {run['step']})"
         print(f"[udac] {steps} in {run['wall_time']:.1f} s ({rate:.2f} updates/s)")
-        result = trainer.evaluate(config.eval_episodes, record_observations=True)
+        final_env = eval_env(level, episodes=config.eval_episodes)  # all episodes in one batch
+        result = trainer.evaluate(config.eval_episodes, env=final_env, record_observations=True)
     finally:
         _close_keeping_threads(env)
+        if final_env is not None:
+            _close_keeping_threads(final_env)
     return _finish(
         result,
         env_id=env_id,
@@ -872,10 +902,16 @@ def _observation_stats(extra: Mapping[str, Any]):
     return None if stats is None else TensorDict(stats, batch_size=[])
 
 
-def evaluation_env(payload: Mapping[str, Any], *, device: str | torch.device = "cpu"):
+def evaluation_env(
+    payload: Mapping[str, Any],
+    *,
+    device: str | torch.device = "cpu",
+    episodes: int | None = None,
+):
     """The evaluation environment of a ``udac train`` checkpoint (the ``payload`` that
-    :func:`load_trained` returns), built as the run built it: same task, reward preset, batch of
-    environments and observation normalisation. ``udac evaluate`` uses it."""
+    :func:`load_trained` returns), built as the run built it for its final evaluation (or for
+    ``episodes`` episodes): same task, reward preset, batch of environments and observation
+    normalisation. ``udac evaluate`` uses it."""
     extra, config = payload["extra"], payload["config"]
     return _make_eval_env(
         extra["env_id"],
@@ -884,6 +920,7 @@ def evaluation_env(payload: Mapping[str, Any], *, device: str | torch.device = "
         _observation_stats(extra),
         config.get("eval_num_envs", 1),
         extra.get("reward_level", "medium"),
+        episodes=episodes if episodes is not None else config.get("eval_episodes", 100),
     )
 
 
@@ -914,7 +951,7 @@ def evaluate_checkpoint(
     seed = seed if seed is not None else config.get("eval_seed", 0)
     threads = threads if threads is not None else config.get("threads")
     with torch_threads(threads):  # closing the environment inside keeps the caller's count
-        env = evaluation_env(payload, device=device)
+        env = evaluation_env(payload, device=device, episodes=episodes)
         try:
             return evaluate_policy(
                 env,
@@ -978,7 +1015,9 @@ def _report(args: argparse.Namespace) -> str:
     if output_dir is not None:
         output_dir.mkdir(parents=True, exist_ok=True)
         table.write(output_dir / "report.md")
-        if args.plots and curves:
+        from torchrl_udac.evaluation import plotting_available
+
+        if args.plots and curves and plotting_available():
             from torchrl_udac.evaluation import plot_learning_curves
 
             plot_learning_curves(curves, output_dir / "learning_curves.png")

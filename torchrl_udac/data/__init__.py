@@ -1,6 +1,7 @@
 """Offline datasets: loading (Minari, D4RL), normalisation, guidance labels, multi-step
 transitions, building datasets locally (collectors, online SAC behaviour policies, Minari
-writer, recipes), and their provenance (a digest of the arrays, the build's software).
+writer, recipes), their provenance (a digest of the arrays, the build's software), and the
+canonical Risky PointMass build that ships with the package (:mod:`~torchrl_udac.data.shipped`).
 
 Transitions use TorchRL's keys: "observation", "action", "episode", ("next", "observation"),
 ("next", "reward"), ("next", "terminated"), ("next", "truncated"), ("next", "done"), and, when
@@ -67,6 +68,16 @@ from torchrl_udac.data.sac import (
     save_sac_checkpoint,
     train_sac,
 )
+from torchrl_udac.data.shipped import (
+    DATASET_SOURCES,
+    SHIPPED,
+    ShippedDataError,
+    install_shipped_dataset,
+    load_shipped_episodes,
+    resolve_dataset,
+    shipped_dataset_id,
+    shipped_provenance,
+)
 from torchrl_udac.data.store import (
     dataset_exists,
     dataset_path,
@@ -81,8 +92,10 @@ from torchrl_udac.data.writer import (
 )
 
 __all__ = [
+    "DATASET_SOURCES",
     "GUIDANCE_LABEL_KEY",
     "RECIPES",
+    "SHIPPED",
     "STEPS_KEY",
     "CheckpointInfo",
     "DatasetReplayBuffer",
@@ -90,6 +103,7 @@ __all__ = [
     "SACConfig",
     "SACResult",
     "ScriptedPolicy",
+    "ShippedDataError",
     "as_policy",
     "box_space",
     "build_dataset",
@@ -108,10 +122,12 @@ __all__ = [
     "episode_segments",
     "episodes_digest",
     "evaluate_policy",
+    "install_shipped_dataset",
     "load_d4rl_buffer",
     "load_minari_buffer",
     "load_observation_stats",
     "load_sac_actor",
+    "load_shipped_episodes",
     "make_dsac_critic",
     "make_sac_actor",
     "make_sac_critic",
@@ -125,10 +141,13 @@ __all__ = [
     "prepare_transitions_",
     "recipe_dataset_id",
     "recipe_env_id",
+    "resolve_dataset",
     "sac_schedule",
     "save_observation_stats",
     "save_sac_checkpoint",
     "scale_rewards_",
+    "shipped_dataset_id",
+    "shipped_provenance",
     "spaces_from_env",
     "split_episodes",
     "summarize_episodes",

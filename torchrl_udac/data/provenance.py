@@ -24,7 +24,7 @@ import torch
 from torchrl_udac.data.episodes import Episode
 from torchrl_udac.data.store import dataset_exists, dataset_path, datasets_root
 
-__all__ = ["build_environment", "dataset_digest", "episodes_digest"]
+__all__ = ["build_environment", "dataset_digest", "episodes_digest", "stored_episodes"]
 
 _NUMERIC = "biuf"
 _FIELDS = ("observations", "actions", "rewards", "terminations", "truncations")
@@ -118,10 +118,12 @@ def dataset_digest(
     recorded = (dataset.storage.metadata.get("torchrl_udac") or {}).get("data_sha256")
     if recorded and not recompute:
         return recorded
-    return episodes_digest(_stored_episodes(dataset))
+    return episodes_digest(stored_episodes(dataset))
 
 
-def _stored_episodes(dataset: Any) -> Iterable[Episode]:
+def stored_episodes(dataset: Any) -> Iterable[Episode]:
+    """The episodes of a :class:`minari.MinariDataset` as :class:`Episode` arrays, with its
+    per-step numeric infos (Minari's reset entry left out)."""
     for stored in dataset.iterate_episodes():
         steps = len(stored.rewards)
         infos = {

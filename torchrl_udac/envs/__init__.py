@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import gymnasium
 
+from torchrl_udac.envs.batched import BatchedRiskyEnv
 from torchrl_udac.envs.make import (
     RISK_INFO_KEYS,
     RISKY_ANT_ID,
@@ -52,6 +53,7 @@ __all__ = [
     "RISKY_ENV_IDS",
     "RISKY_POINTMASS_ID",
     "RISK_INFO_KEYS",
+    "BatchedRiskyEnv",
     "RewardRule",
     "RiskInfoDictReader",
     "RiskyAntEnv",

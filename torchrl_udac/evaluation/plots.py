@@ -23,14 +23,42 @@ from torchrl_udac.evaluation.metrics import ArrayLike, cvar, num_tail_episodes
 from torchrl_udac.evaluation.rollout import EvaluationResult
 
 __all__ = [
+    "NO_MATPLOTLIB_NOTICE",
     "plot_learning_curves",
     "plot_return_histogram",
     "plot_trajectories",
+    "plotting_available",
     "xy_trajectories",
 ]
 
 Records = str | os.PathLike | Sequence[Mapping[str, Any]]
 Bounds = tuple[float, float] | tuple[tuple[float, float], tuple[float, float]]
+
+
+#: What a run without matplotlib prints instead of drawing its figures.
+NO_MATPLOTLIB_NOTICE = (
+    "[udac] matplotlib is not installed: figures skipped (results.json and results.md are "
+    "written; `pip install matplotlib` or torchrl_udac[examples] draws them)."
+)
+
+
+def plotting_available(*, notice: bool = True) -> bool:
+    """Whether matplotlib can be imported; when it cannot, prints :data:`NO_MATPLOTLIB_NOTICE`
+    (unless ``notice`` is false), so that a run without the plotting extra skips its figures
+    instead of failing after training.
+
+    Examples:
+        >>> isinstance(plotting_available(notice=False), bool)
+        True
+    """
+    try:
+        import matplotlib.backends.backend_agg  # noqa: F401
+        import matplotlib.figure  # noqa: F401
+    except ImportError:
+        if notice:
+            print(NO_MATPLOTLIB_NOTICE)
+        return False
+    return True
 
 
 def _new_figure(width: float, height: float) -> Any:

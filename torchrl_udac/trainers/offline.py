@@ -312,14 +312,18 @@ class OfflineTrainer:
         return self.step
 
     # ------------------------------------------------------------------ training
-    def evaluate(self, num_episodes: int | None = None, **kwargs: Any) -> EvaluationResult:
-        """:func:`~torchrl_udac.evaluation.evaluate_policy` of the current policy on
-        ``eval_env`` (``eval_episodes`` episodes, seed ``eval_seed`` unless given)."""
-        if self.eval_env is None:
+    def evaluate(
+        self, num_episodes: int | None = None, *, env: EnvBase | None = None, **kwargs: Any
+    ) -> EvaluationResult:
+        """:func:`~torchrl_udac.evaluation.evaluate_policy` of the current policy on ``env``
+        (default ``eval_env``; e.g. a larger batch for a final evaluation), ``eval_episodes``
+        episodes, seed ``eval_seed`` unless given."""
+        env = env if env is not None else self.eval_env
+        if env is None:
             raise ValueError("No eval_env to evaluate on.")
         kwargs.setdefault("seed", self.eval_seed)
         return evaluate_policy(
-            self.eval_env,
+            env,
             self.policy,
             num_episodes=num_episodes or self.eval_episodes,
             **kwargs,
