@@ -29,7 +29,7 @@ from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.objectives import SoftUpdate
 
-from torchrl_udac.data import build_dataset, minari_to_tensordict
+from torchrl_udac.data import minari_to_tensordict, resolve_dataset
 from torchrl_udac.envs import RISKY_POINTMASS_ID, make_env
 from torchrl_udac.evaluation import results_table, risk_metrics
 from torchrl_udac.flags import parse_config
@@ -47,7 +47,7 @@ from torchrl_udac.objectives import UDACLoss
 class Config:
     """UDAC's loss in a plain TorchRL loop (every field is a command-line flag)."""
 
-    dataset_id: str | None = None  # a stored Minari dataset; default: the PointMass recipe
+    dataset_id: str | None = None  # a stored Minari dataset; default: the shipped PointMass build
     dataset_budget: int | None = None
     dataset_seed: int = 0
     datasets_root: str | None = None
@@ -74,7 +74,7 @@ def main(argv: list[str] | None = None) -> dict:
     torch.manual_seed(cfg.seed)
 
     # ---- data: a standard TorchRL replay buffer over the transitions
-    dataset_id = cfg.dataset_id or build_dataset(
+    dataset_id = cfg.dataset_id or resolve_dataset(
         "riskypointmass", seed=cfg.dataset_seed, budget=cfg.dataset_budget, root=cfg.datasets_root
     )
     data = minari_to_tensordict(dataset_id, root=cfg.datasets_root)

@@ -1,7 +1,9 @@
 """UDAC on Risky PointMass or Risky Ant, in one file: dataset, training loop, evaluation, figure.
 
 The dataset is the benchmark's recipe (the full replay buffer of an online risk-neutral SAC run
-on the same risky environment), built the first time and reused afterwards. UDAC is trained on
+on the same risky environment): on Risky PointMass the build that ships with the package
+(``docs/datasets.md``), elsewhere (or for another seed or budget) built the first time and
+reused afterwards. UDAC is trained on
 it with a plain loop of :class:`~torchrl_udac.trainers.UDACStepper` steps (critics, diffusion
 model and classifier, actor, soft target updates), then evaluated on ``eval_episodes`` episodes:
 the table gives mean, median, CVaR_0.1, violations (steps inside the risky disc) and episode
@@ -13,8 +15,8 @@ draws the evaluation paths.
     python examples/risky_navigation.py --env-id torchrl_udac/RiskyAnt-v0 --dataset-budget 21000
 
 Every field of :class:`Config` is a flag (``--field-name``). Budget: on a 2-core CPU a default
-step (batch 256, 256-wide networks) takes about 0.2 s; the PointMass dataset (10 900 SAC steps)
-takes a few minutes to build. The Ant's full dataset (1 000 800 steps) takes hours: pass a
+step (batch 256, 256-wide networks) takes about 0.2 s; the PointMass dataset ships with the
+package (a local rebuild, 10 900 SAC steps, takes a few minutes). The Ant's full dataset (1 000 800 steps) takes hours: pass a
 smaller ``--dataset-budget`` (a multiple of 200 after 1 000 warm-up steps) for a first run.
 """
 
@@ -28,7 +30,7 @@ from pathlib import Path
 import torch
 from torchrl.envs import SerialEnv
 
-from torchrl_udac.data import build_dataset, load_minari_buffer, top_return_label
+from torchrl_udac.data import load_minari_buffer, resolve_dataset, top_return_label
 from torchrl_udac.envs import NAVIGATION_TASKS, RISKY_ANT_ID, RISKY_POINTMASS_ID, make_env
 from torchrl_udac.evaluation import (
     PAPER_RISKY_NAVIGATION,
@@ -88,8 +90,8 @@ def main(argv: list[str] | None = None) -> dict:
     out = Path(cfg.output_dir)
     out.mkdir(parents=True, exist_ok=True)
 
-    # ---- data: the recipe's dataset (built once), with "top half of returns" guidance labels
-    dataset_id = cfg.dataset_id or build_dataset(
+    # ---- data: the recipe's dataset (shipped or built once), with "top half of returns" labels
+    dataset_id = cfg.dataset_id or resolve_dataset(
         RECIPE[cfg.env_id], seed=cfg.dataset_seed, budget=cfg.dataset_budget, root=cfg.datasets_root
     )
     buffer = load_minari_buffer(

@@ -165,6 +165,67 @@ def test_the_final_evaluation_runs_its_episodes_as_one_batch(datasets_root, tmp_
     assert evaluation["returns"] == pytest.approx(recorded)
 
 
+def test_train_defaults_to_the_shipped_dataset_and_builds_nothing(tmp_path, monkeypatch, capsys):
+    from torchrl_udac.data import recipes, shipped_provenance
+
+    def no_collection(*args, **kwargs):
+        raise AssertionError("udac train ran the recipe's SAC collection")
+
+    monkeypatch.setattr(recipes, "train_sac", no_collection)
+    run = tmp_path / "run"
+    assert TINY[-4] == "--dataset-budget"
+    flags = [*TINY[:-4], "--eval-num-envs", "2"]  # the recipe's own budget: the shipped build
+    argv = ["train", *flags, "--datasets-root", str(tmp_path / "datasets")]
+    assert main([*argv, "--output-dir", str(run), "--no-plots"]) == 0
+    assert "the build that ships with the package" in capsys.readouterr().out
+    results = json.loads((run / "results.json").read_text())
+    assert results["dataset_sha256"] == shipped_provenance("riskypointmass")["data_sha256"]
+    assert results["dataset_id"] == "torchrl_udac/riskypointmass/shipped-sac-replay-seed0-v0"
+    with pytest.raises(AssertionError, match="ran the recipe's SAC collection"):
+        main([*argv, "--output-dir", str(tmp_path / "local"), "--dataset-source", "recipe"])
+
+
+def test_collect_says_whether_the_rebuild_matches_the_shipped_build(tmp_path, capsys):
+    from torchrl_udac.data import load_shipped_episodes, shipped_provenance
+
+    root = str(tmp_path / "datasets")
+    env = make_env(RISKY_POINTMASS_ID)
+    obs_space, act_space = spaces_from_env(env)
+    record = shipped_provenance("riskypointmass")
+
+    def stored(episodes):  # as if the recipe had built these under its own id
+        write_minari_dataset(
+            recipe_dataset_id("riskypointmass"),
+            episodes,
+            observation_space=obs_space,
+            action_space=act_space,
+            env_id=RISKY_POINTMASS_ID,
+            root=root,
+            metadata={"recipe": "riskypointmass", "seed": 0},
+            force=True,
+        )
+        assert main(["collect", "riskypointmass", "--datasets-root", root]) == 0
+        return capsys.readouterr().err
+
+    err = stored(load_shipped_episodes("riskypointmass"))
+    assert f"matches the shipped riskypointmass build (digest {record['data_sha256'][:16]}" in err
+    err = stored(collect_episodes(env, None, num_episodes=2, seed=0))
+    assert "this build DIFFERS from the shipped riskypointmass build" in err
+    assert main(["collect", "riskypointmass", "--seed", "1", "--budget", str(BUDGET),
+                 "--datasets-root", str(tmp_path / "other")]) == 0  # fmt: skip
+    assert "shipped" not in capsys.readouterr().err  # no build of that seed ships
+
+
+def test_dataset_sources_match_the_library():
+    from torchrl_udac import cli
+    from torchrl_udac.data import DATASET_SOURCES
+
+    assert cli._DATASET_SOURCES == DATASET_SOURCES
+    assert TrainConfig().dataset_source == "shipped"
+    with pytest.raises(SystemExit):
+        build_parser().parse_args(["train", "--dataset-source", "local"])
+
+
 def test_every_recipe_has_its_evaluation_environment():
     from torchrl_udac import cli
     from torchrl_udac.data import RECIPES

@@ -220,17 +220,25 @@ def export_shipped_dataset(
     was built under, and both digests. Returns the ``.npz`` path.
 
     Raises:
-        ValueError: the dataset is not a build of ``recipe`` at the shipped seed, or its arrays
-            do not match the digest its metadata recorded.
+        ValueError: the dataset is not a build of ``recipe`` at the shipped seed and the
+            recipe's default budget, or its arrays do not match the digest its metadata
+            recorded.
     """
     from minari import MinariDataset
 
+    stem = _stem(recipe)
     data = MinariDataset(dataset_path(dataset_id, root) / "data")
     meta = dict(data.storage.metadata.get("torchrl_udac") or {})
-    if meta.get("recipe") != recipe or meta.get("seed") != SHIPPED.get(recipe):
+    seed, budget = meta.get("seed"), meta.get("budget")
+    if (
+        meta.get("recipe") != recipe
+        or seed is None
+        or not shipped_for(recipe, seed=seed, budget=budget)
+    ):
         raise ValueError(
-            f"{dataset_id!r} is a build of recipe {meta.get('recipe')!r} with seed "
-            f"{meta.get('seed')!r}; the shipped {recipe} build has seed {SHIPPED.get(recipe)}."
+            f"{dataset_id!r} is a build of recipe {meta.get('recipe')!r} with seed {seed!r} and "
+            f"budget {budget!r}; the shipped {recipe} build has seed {SHIPPED.get(recipe)} and "
+            "the recipe's default budget."
         )
     episodes = list(stored_episodes(data))
     digest = episodes_digest(episodes)
@@ -250,7 +258,7 @@ def export_shipped_dataset(
         "description": data.storage.metadata.get("description"),
     }
     folder = Path(folder) if folder is not None else SHIPPED_FOLDER
-    target = folder / f"{_stem(recipe)}.npz"
+    target = folder / f"{stem}.npz"
     with temporary_beside(target, parents=True) as temporary:
         Path(temporary).write_bytes(raw)
     atomic_write_text(target.with_suffix(".json"), json.dumps(record, indent=1) + "\n")
