@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import gc
 import json
+import sys
 
 import numpy as np
 import pytest
@@ -125,6 +126,104 @@ def test_collect_reuses_a_stored_dataset(datasets_root, capsys):
     assert f"data digest (SHA-256 of the arrays): {digest}" in captured.err
     build = build_environment()
     assert f"torch {build['torch']}, CPU kernels {build['cpu_capability']}" in captured.err
+
+
+def test_train_without_matplotlib_skips_the_figures(datasets_root, tmp_path, monkeypatch, capsys):
+    for name in ("matplotlib", "matplotlib.figure", "matplotlib.backends.backend_agg"):
+        monkeypatch.setitem(sys.modules, name, None)  # `import matplotlib` raises ImportError
+    run = tmp_path / "run"
+    argv = ["train", *TINY, "--datasets-root", datasets_root, "--output-dir", str(run)]
+    assert main(argv) == 0
+    out = capsys.readouterr().out
+    assert out.count("matplotlib is not installed: figures skipped") == 1
+    assert (run / "results.json").is_file() and (run / "results.md").is_file()
+    assert not list(run.glob("*.png"))
+    assert main(["report", str(run), "--output-dir", str(tmp_path / "rep")]) == 0
+    assert "figures skipped" in capsys.readouterr().out
+
+
+def test_the_final_evaluation_runs_its_episodes_as_one_batch(datasets_root, tmp_path, monkeypatch):
+    from torchrl_udac.trainers import offline
+
+    calls = []
+    real = offline.evaluate_policy
+
+    def recording(env, policy, **kwargs):
+        calls.append((tuple(env.batch_size), kwargs["num_episodes"]))
+        return real(env, policy, **kwargs)
+
+    monkeypatch.setattr(offline, "evaluate_policy", recording)
+    run = tmp_path / "run"
+    assert TINY[-2] == "--eval-num-envs"
+    flags = TINY[:-2]  # the default: one environment per episode
+    argv = ["train", *flags, "--eval-episodes", "3", "--eval-interval-episodes", "2"]
+    assert main([*argv, "--datasets-root", datasets_root, "--output-dir", str(run)]) == 0
+    assert calls == [((2,), 2), ((2,), 2), ((3,), 3)]  # periodic, periodic, final
+    assert main(["evaluate", "--checkpoint", str(run / "checkpoint.pt"), "--no-plots"]) == 0
+    evaluation = json.loads((run / "evaluation" / "results.json").read_text())
+    recorded = json.loads((run / "results.json").read_text())["returns"]
+    assert evaluation["returns"] == pytest.approx(recorded)
+
+
+def test_train_defaults_to_the_shipped_dataset_and_builds_nothing(tmp_path, monkeypatch, capsys):
+    from torchrl_udac.data import recipes, shipped_provenance
+
+    def no_collection(*args, **kwargs):
+        raise AssertionError("udac train ran the recipe's SAC collection")
+
+    monkeypatch.setattr(recipes, "train_sac", no_collection)
+    run = tmp_path / "run"
+    assert TINY[-4] == "--dataset-budget"
+    flags = [*TINY[:-4], "--eval-num-envs", "2"]  # the recipe's own budget: the shipped build
+    argv = ["train", *flags, "--datasets-root", str(tmp_path / "datasets")]
+    assert main([*argv, "--output-dir", str(run), "--no-plots"]) == 0
+    assert "the build that ships with the package" in capsys.readouterr().out
+    results = json.loads((run / "results.json").read_text())
+    assert results["dataset_sha256"] == shipped_provenance("riskypointmass")["data_sha256"]
+    assert results["dataset_id"] == "torchrl_udac/riskypointmass/shipped-sac-replay-seed0-v0"
+    with pytest.raises(AssertionError, match="ran the recipe's SAC collection"):
+        main([*argv, "--output-dir", str(tmp_path / "local"), "--dataset-source", "recipe"])
+
+
+def test_collect_says_whether_the_rebuild_matches_the_shipped_build(tmp_path, capsys):
+    from torchrl_udac.data import load_shipped_episodes, shipped_provenance
+
+    root = str(tmp_path / "datasets")
+    env = make_env(RISKY_POINTMASS_ID)
+    obs_space, act_space = spaces_from_env(env)
+    record = shipped_provenance("riskypointmass")
+
+    def stored(episodes):  # as if the recipe had built these under its own id
+        write_minari_dataset(
+            recipe_dataset_id("riskypointmass"),
+            episodes,
+            observation_space=obs_space,
+            action_space=act_space,
+            env_id=RISKY_POINTMASS_ID,
+            root=root,
+            metadata={"recipe": "riskypointmass", "seed": 0},
+            force=True,
+        )
+        assert main(["collect", "riskypointmass", "--datasets-root", root]) == 0
+        return capsys.readouterr().err
+
+    err = stored(load_shipped_episodes("riskypointmass"))
+    assert f"matches the shipped riskypointmass build (digest {record['data_sha256'][:16]}" in err
+    err = stored(collect_episodes(env, None, num_episodes=2, seed=0))
+    assert "this build DIFFERS from the shipped riskypointmass build" in err
+    assert main(["collect", "riskypointmass", "--seed", "1", "--budget", str(BUDGET),
+                 "--datasets-root", str(tmp_path / "other")]) == 0  # fmt: skip
+    assert "shipped" not in capsys.readouterr().err  # no build of that seed ships
+
+
+def test_dataset_sources_match_the_library():
+    from torchrl_udac import cli
+    from torchrl_udac.data import DATASET_SOURCES
+
+    assert cli._DATASET_SOURCES == DATASET_SOURCES
+    assert TrainConfig().dataset_source == "shipped"
+    with pytest.raises(SystemExit):
+        build_parser().parse_args(["train", "--dataset-source", "local"])
 
 
 def test_every_recipe_has_its_evaluation_environment():
