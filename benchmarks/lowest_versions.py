@@ -114,8 +114,8 @@ def _link_torch(site: Path) -> str:
     return dist.version
 
 
-def _run(command: list[str], **kwargs) -> None:
-    print("$", " ".join(command), flush=True)
+def _run(command: list[str], shown: str | None = None, **kwargs) -> None:
+    print("$", shown or " ".join(command), flush=True)
     subprocess.run(command, check=True, **kwargs)
 
 
@@ -142,7 +142,8 @@ def main(argv=None) -> int:
         pip = [python, "-m", "pip", "install", "--quiet", "--disable-pip-version-check"]
         _run([*pip, "-c", str(REPO / "constraints-dev.txt"), "-c", str(constraints), str(REPO)])
         code = f"SHOWN = {SHOWN!r}\n{SMOKE}"
-        _run([python, "-c", code], cwd=folder)  # outside the repository: the installed copy
+        # from outside the repository, so that the installed copy is imported
+        _run([python, "-c", code], f"{python} -c <smoke check>", cwd=folder)
     except subprocess.CalledProcessError as err:
         print(f"FAILED: {' '.join(err.cmd[:4])}... exited {err.returncode}", file=sys.stderr)
         return 1
