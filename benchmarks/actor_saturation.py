@@ -38,8 +38,8 @@ from pathlib import Path
 import torch
 
 from torchrl_udac.baselines import is_baseline
-from torchrl_udac.cli import load_trained
 from torchrl_udac.data import minari_to_tensordict
+from torchrl_udac.trainers import load_trained
 
 
 def perturbation_use(

@@ -41,10 +41,10 @@ import numpy as np
 import torch
 
 from torchrl_udac.baselines import is_baseline
-from torchrl_udac.cli import load_trained
 from torchrl_udac.distortions import as_distortion, fixed_quantile_weights
 from torchrl_udac.envs.risky_pointmass import RiskyPointMassEnv
 from torchrl_udac.evaluation import cvar
+from torchrl_udac.trainers import load_trained
 
 ALPHA = 0.1
 DEFAULT_POSITIONS = "0,0;0.15,0.15;0,0.5;0.2,0.8;0.8,0.2;0.9,0.9"

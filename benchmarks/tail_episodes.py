@@ -33,9 +33,9 @@ from pathlib import Path
 
 import numpy as np
 
-from torchrl_udac.cli import evaluate_checkpoint, load_trained
 from torchrl_udac.envs import RISKY_POINTMASS_ID
 from torchrl_udac.evaluation import EvaluationResult, num_tail_episodes
+from torchrl_udac.trainers import evaluate_checkpoint, load_trained
 
 HEADER = (
     "| checkpoint | rank | return | steps | violations | penalties | start | end | last move |\n"

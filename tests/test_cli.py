@@ -266,8 +266,8 @@ def test_evaluate_runs_on_the_run_thread_count(datasets_root, tmp_path, monkeypa
 
 
 def test_evaluate_checkpoint_repeats_the_final_evaluation(datasets_root, tmp_path, monkeypatch):
-    import torchrl_udac.cli as cli
     import torchrl_udac.evaluation as evaluation
+    import torchrl_udac.trainers.reload as reload
 
     run = tmp_path / "run"
     argv = ["train", *TINY, "--datasets-root", datasets_root, "--output-dir", str(run)]
@@ -279,7 +279,7 @@ def test_evaluate_checkpoint_repeats_the_final_evaluation(datasets_root, tmp_pat
         envs.append(evaluation_env(payload, **kwargs))
         return envs[-1]
 
-    monkeypatch.setattr(cli, "evaluation_env", recording)
+    monkeypatch.setattr(reload, "evaluation_env", recording)
     result = evaluate_checkpoint(payload, policy)  # the run's 2 episodes from its seed 7
     recorded = json.loads((run / "results.json").read_text())["returns"]
     np.testing.assert_allclose(result.returns, recorded, rtol=1e-6, atol=1e-6)

@@ -103,7 +103,7 @@ def ray_init_kwargs(address: str | None, num_cpus: int | None) -> dict[str, Any]
 
 # ------------------------------------------------------------------------------------ grids
 def _train_fields() -> dict[str, Any]:
-    from torchrl_udac.cli import TrainConfig
+    from torchrl_udac.trainers import TrainConfig
 
     return {f.name: f for f in fields(TrainConfig) if f.name not in MANAGED}
 
@@ -314,7 +314,8 @@ def plan_cells(
 def check_cells(cells: Sequence[Cell]) -> None:
     """Parses and validates every cell's ``udac train`` arguments (as ``udac train`` does before
     any work), so that a wrong flag or value is refused before the grid starts."""
-    from torchrl_udac.cli import TrainConfig, build_parser
+    from torchrl_udac.cli import build_parser
+    from torchrl_udac.trainers import TrainConfig
 
     parser = build_parser()
     for cell in cells:

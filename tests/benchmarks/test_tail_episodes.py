@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 import torch
 
-import torchrl_udac.cli
 import torchrl_udac.evaluation
+import torchrl_udac.trainers.reload
 from tests.benchmark_scripts import imported_benchmark, tiny_checkpoint
 from tests.test_cli import (
     datasets_root,  # noqa: F401  (the tiny dataset fixture)
@@ -96,13 +96,13 @@ def test_evaluates_on_the_run_thread_count(script, datasets_root, tmp_path, monk
     checkpoint = tiny_checkpoint(datasets_root, tmp_path / "run", "--threads", "2")
     assert torch.get_num_threads() == 1
     counts = record_evaluation_threads(monkeypatch, torchrl_udac.evaluation)
-    envs, evaluation_env = [], torchrl_udac.cli.evaluation_env
+    envs, evaluation_env = [], torchrl_udac.trainers.reload.evaluation_env
 
     def recording(payload, **kwargs):
         envs.append(evaluation_env(payload, **kwargs))
         return envs[-1]
 
-    monkeypatch.setattr(torchrl_udac.cli, "evaluation_env", recording)
+    monkeypatch.setattr(torchrl_udac.trainers.reload, "evaluation_env", recording)
     capsys.readouterr()
     assert script.main([checkpoint]) == 0
     assert counts == [2] and torch.get_num_threads() == 1

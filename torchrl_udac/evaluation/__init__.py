@@ -9,6 +9,8 @@
 - :mod:`~torchrl_udac.evaluation.paper_results`: the paper's quoted numbers.
 - :mod:`~torchrl_udac.evaluation.plots`: learning curves, return histograms and the navigation
   trajectory figure (needs matplotlib, imported lazily).
+- :mod:`~torchrl_udac.evaluation.report`: a run's report (:func:`write_results`: the risk table,
+  ``results.json`` and the figures) and :func:`report_runs` over finished runs.
 """
 
 from __future__ import annotations
@@ -35,6 +37,7 @@ from torchrl_udac.evaluation.plots import (
     plot_trajectories,
     xy_trajectories,
 )
+from torchrl_udac.evaluation.report import report_runs, risk_table, write_results
 from torchrl_udac.evaluation.rollout import EvaluationResult, episode_quotas, evaluate_policy
 
 __all__ = [
@@ -57,7 +60,10 @@ __all__ = [
     "plot_learning_curves",
     "plot_return_histogram",
     "plot_trajectories",
+    "report_runs",
     "results_table",
     "risk_metrics",
+    "risk_table",
+    "write_results",
     "xy_trajectories",
 ]

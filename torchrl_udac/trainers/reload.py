@@ -1,0 +1,148 @@
+"""Reloading a checkpoint of ``udac train`` and evaluating it as its run did: the rebuilt policy
+and loss, the run's evaluation environment, and its final evaluation repeated."""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Mapping
+from functools import partial
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from torchrl_udac.trainers.threads import torch_threads
+
+__all__ = ["evaluate_checkpoint", "evaluation_env", "load_trained", "make_eval_env"]
+
+
+def _make_eval_env(
+    env_id: str,
+    reward_preset: str | None,
+    device: str,
+    stats: Any,
+    num_envs: int = 1,
+    level: str = "medium",
+):
+    from torchrl.envs import SerialEnv, TransformedEnv
+
+    from torchrl_udac.data import observation_norm_transform
+    from torchrl_udac.envs import make_env
+
+    if num_envs < 1:
+        raise ValueError(f"--eval-num-envs must be at least 1, got {num_envs}.")
+    factory = partial(make_env, env_id, reward_preset=reward_preset, level=level, device=device)
+    env = factory() if num_envs == 1 else SerialEnv(num_envs, factory)
+    if stats is not None:
+        env = TransformedEnv(env, observation_norm_transform(stats))
+    return env
+
+
+def load_trained(
+    path: str | os.PathLike,
+    *,
+    device: str | torch.device = "cpu",
+    guidance_scale: float | None = None,
+) -> tuple[Any, Any, dict[str, Any]]:
+    """Rebuilds the policy and the loss module of a ``udac train`` checkpoint.
+
+    Returns ``(policy, loss, payload)``: the policy and the loss carry the checkpoint's weights
+    (on ``device``), and ``payload`` is the checkpoint (see :mod:`torchrl_udac.trainers`), whose
+    ``"config"`` is the run's :class:`TrainConfig` as a dictionary. ``guidance_scale`` replaces the
+    run's classifier guidance scale (UDAC only).
+    """
+    from torchrl_udac.baselines import is_baseline, make_baseline
+    from torchrl_udac.trainers import check_state_dict_matches, load_checkpoint, make_udac
+
+    path = Path(path)
+    payload = load_checkpoint(path, map_location=device)
+    extra = payload["extra"]
+    if "model" not in extra or "env_id" not in extra:
+        raise ValueError(f"{path} was not written by `udac train` (no model/env description).")
+    model = dict(extra["model"])
+    method = model.pop("method", "udac")
+    obs_dim, act_dim = model.pop("observation_dim"), model.pop("action_dim")
+    low, high = model.pop("action_low"), model.pop("action_high")
+    if is_baseline(method):
+        if guidance_scale is not None:
+            raise ValueError(f"guidance_scale (--guidance-scale) applies to UDAC, not to {method}.")
+        algorithm = make_baseline(method, obs_dim, act_dim, low, high, **model)
+        policy, loss = algorithm.policy, algorithm.loss
+    else:
+        if guidance_scale is not None:
+            model["guidance_scale"] = guidance_scale
+        policy, _, loss = make_udac(obs_dim, act_dim, low, high, **model)
+    check_state_dict_matches(loss, payload["loss"], what=f"checkpoint {path}")
+    loss.load_state_dict(payload["loss"])
+    loss.to(device)
+    policy.to(device)
+    return policy, loss, payload
+
+
+def _observation_stats(extra: Mapping[str, Any]):
+    """The observation normalisation (``loc``, ``scale``) a checkpoint's run used, or ``None``."""
+    from tensordict import TensorDict
+
+    stats = extra.get("observation_stats")
+    return None if stats is None else TensorDict(stats, batch_size=[])
+
+
+def evaluation_env(payload: Mapping[str, Any], *, device: str | torch.device = "cpu"):
+    """The evaluation environment of a ``udac train`` checkpoint (the ``payload`` that
+    :func:`load_trained` returns), built as the run built it: same task, reward preset, batch of
+    environments and observation normalisation. ``udac evaluate`` uses it."""
+    extra, config = payload["extra"], payload["config"]
+    return _make_eval_env(
+        extra["env_id"],
+        config.get("reward_preset"),
+        str(device),
+        _observation_stats(extra),
+        config.get("eval_num_envs", 1),
+        extra.get("reward_level", "medium"),
+    )
+
+
+def evaluate_checkpoint(
+    payload: Mapping[str, Any],
+    policy,
+    *,
+    episodes: int | None = None,
+    seed: int | None = None,
+    threads: int | None = None,
+    deterministic: bool = True,
+    alpha: float = 0.1,
+    device: str | torch.device = "cpu",
+):
+    """Evaluates ``policy`` as the ``udac train`` run of ``payload`` (what :func:`load_trained`
+    returns) evaluated it, with observations recorded: on :func:`evaluation_env`, over
+    ``episodes`` episodes from ``seed`` (``None``: the run's ``--eval-episodes`` and
+    ``--eval-seed``), on ``threads`` torch threads (``None``: the run's ``--threads``). The
+    environment is closed before it returns and the caller's thread count is kept. With the
+    defaults this repeats the run's final evaluation, the returns of its ``results.json``.
+
+    Returns the :class:`~torchrl_udac.evaluation.EvaluationResult`. ``udac evaluate`` uses it.
+    """
+    from torchrl_udac.evaluation import evaluate_policy
+
+    config = payload["config"]
+    episodes = episodes if episodes is not None else config.get("eval_episodes", 100)
+    seed = seed if seed is not None else config.get("eval_seed", 0)
+    threads = threads if threads is not None else config.get("threads")
+    with torch_threads(threads):  # closing the environment inside keeps the caller's count
+        env = evaluation_env(payload, device=device)
+        try:
+            return evaluate_policy(
+                env,
+                policy,
+                num_episodes=episodes,
+                seed=seed,
+                deterministic=deterministic,
+                alpha=alpha,
+                record_observations=True,
+            )
+        finally:
+            env.close()
+
+
+make_eval_env = _make_eval_env
+observation_stats = _observation_stats

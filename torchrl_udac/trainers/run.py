@@ -1,0 +1,419 @@
+"""One training run from a :class:`~torchrl_udac.trainers.config.TrainConfig`, end to end: the
+dataset built or reused, the method trained by :class:`~torchrl_udac.trainers.OfflineTrainer`,
+its final evaluation, and the report written into the run's folder. ``udac train`` is this
+function behind its flags.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import signal
+from collections.abc import Iterator
+from dataclasses import asdict, dataclass
+from functools import partial
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from torchrl_udac._atomic import atomic_write_text
+from torchrl_udac.trainers.config import TrainConfig
+from torchrl_udac.trainers.reload import _make_eval_env
+from torchrl_udac.trainers.resume import _check_resumable, _check_same_data
+from torchrl_udac.trainers.threads import _close_keeping_threads, torch_threads
+from torchrl_udac.trainers.validation import _LABELS, _LOGGERS
+
+__all__ = ["run_training"]
+
+
+def run_training(config: TrainConfig) -> dict[str, Any]:
+    """Trains, evaluates and reports the run that ``config`` describes (what ``udac train``
+    does), and returns its summary, the content of its ``results.json``.
+
+    The config is validated first (:meth:`TrainConfig.validate`), before any dataset is built
+    or file written. The run goes on ``config.threads`` torch threads, holding the lock of its
+    ``output_dir``; the caller's count is back afterwards (a notebook or a grid run in one
+    process keeps its own). A SIGTERM ends the run like a Ctrl-C (``SystemExit``), so that the
+    dataset's scratch copy is removed and the lock released. Started by ``torchrun``, the run is
+    data-parallel over its processes (see :mod:`torchrl_udac.trainers.distributed`); only rank 0
+    holds the lock, writes files and returns the results (the other ranks return ``{}``).
+
+    Examples:
+        >>> run_training(TrainConfig(distortion="cvarr"))
+        Traceback (most recent call last):
+        ...
+        ValueError: --distortion 'cvarr': Unknown distortion 'cvarr'; choose one of ['cpw', 'cvar', 'neutral', 'pow', 'wang'].
+    """  # noqa: E501
+    from torchrl_udac._run_folder import lock_run_folder
+    from torchrl_udac.trainers.distributed import DataParallel
+
+    config.validate()  # before any dataset is built or file written
+    parallel = DataParallel.from_env(config.device)
+    try:
+        parallel.share(config.batch_size)
+        lock = lock_run_folder(config.output_dir) if parallel.is_main else contextlib.nullcontext()
+        with _terminate_cleanly(), torch_threads(config.threads), lock:
+            return _train_validated(config, parallel)
+    finally:
+        parallel.close()
+
+
+@contextlib.contextmanager
+def _terminate_cleanly() -> Iterator[None]:
+    """Within the block, SIGTERM raises ``SystemExit(143)`` in the main thread (elsewhere it is
+    left alone), so that ``finally`` blocks and exit handlers run."""
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def _exit(signum: int, frame: Any) -> None:
+        raise SystemExit(128 + signum)
+
+    before = signal.signal(signal.SIGTERM, _exit)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, before)
+
+
+def _recipe_env(recipe: str) -> str:
+    from torchrl_udac.data import recipe_env_id
+
+    try:
+        return recipe_env_id(recipe)
+    except KeyError:
+        raise ValueError(f"No environment is known for recipe {recipe!r}; pass --env-id.") from None
+
+
+def _label_fn(config: TrainConfig):
+    from torchrl_udac.data import no_risk_label, top_return_label
+
+    if config.label not in _LABELS:
+        raise ValueError(f"--label must be one of {_LABELS}, got {config.label!r}.")
+    if config.label == "top_return":
+        return top_return_label
+    if config.label == "no_risk":
+        return partial(no_risk_label, horizon=config.label_horizon)
+    return None
+
+
+def _make_logger(kind: str, output_dir: Path):
+    """The TorchRL logger named ``kind``, writing under ``output_dir/logs``."""
+    from torchrl.record.loggers import get_logger
+
+    if kind not in _LOGGERS:
+        raise ValueError(f"--logger must be one of {_LOGGERS}, got {kind!r}.")
+    try:
+        return get_logger(kind, logger_name=str(output_dir), experiment_name="logs")
+    except ImportError as err:
+        raise ImportError(
+            f"--logger {kind} needs its package (`pip install {kind}`); --logger csv needs none."
+        ) from err
+
+
+@dataclass
+class _RunData:
+    """The training data of a run and what the networks and the evaluation need of it."""
+
+    dataset_id: str
+    digest: str
+    env_id: str
+    level: str
+    buffer: Any
+    obs_dim: int
+    act_dim: int
+    low: Any
+    high: Any
+    stats: Any
+
+
+def _check_run_folder(config: TrainConfig, main_rank: bool) -> tuple[Path, bool, str | None]:
+    """The run's checkpoint, whether the run resumes from it and the digest of the data it was
+    trained on; refuses a folder that holds a run unless ``--resume`` or ``--overwrite``, and a
+    checkpoint whose settings differ (before any data is built)."""
+    from torchrl_udac.trainers import load_checkpoint
+
+    output_dir = Path(config.output_dir)
+    held = [name for name in ("checkpoint.pt", "results.json") if (output_dir / name).is_file()]
+    if held and not (config.resume or config.overwrite) and main_rank:
+        raise FileExistsError(
+            f"{output_dir} holds a run ({', '.join(held)}); pass --resume to continue it, "
+            "--overwrite to start over and replace it, or another --output-dir."
+        )
+    checkpoint = output_dir / "checkpoint.pt"
+    resuming = config.resume and checkpoint.is_file()
+    trained_on = None
+    if resuming:  # before any data is built: the checkpoint's settings and its digest
+        payload = load_checkpoint(checkpoint)
+        _check_resumable(checkpoint, payload["config"], payload["step"], config)
+        trained_on = payload["extra"].get("dataset_sha256")
+        del payload
+    return checkpoint, resuming, trained_on
+
+
+def _load_data(
+    config: TrainConfig, parallel: Any, device: torch.device
+) -> tuple[str, str, str, str, Any]:
+    """Builds (rank 0 first) or reuses the dataset and loads it as the run trains on it:
+    relabelled with the reward preset, normalised, scaled, labelled, ``n``-step. Returns the
+    dataset's id, the digest of its arrays, the evaluation environment's id, the reward level
+    and the replay buffer."""
+    from torchrl_udac.baselines import is_baseline
+    from torchrl_udac.data import build_dataset, dataset_digest, load_minari_buffer
+    from torchrl_udac.data.relabel_buffer import relabel_buffer
+    from torchrl_udac.envs import reward_level
+
+    with parallel.main_first():  # rank 0 builds the data the others read
+        dataset_id = config.dataset_id or build_dataset(
+            config.recipe,
+            seed=config.dataset_seed,
+            budget=config.dataset_budget,
+            root=config.datasets_root,
+        )
+    env_id = config.env_id or _recipe_env(config.recipe)
+    level = reward_level(config.dataset_id or config.recipe)
+    prepare = {
+        "normalize_observations": config.normalize_observations,
+        "reward_scale": config.reward_scale,
+        "label_fn": None if is_baseline(config.method_key) else _label_fn(config),
+        "n_steps": config.n_step,
+        "gamma": config.gamma,
+    }
+    raw = config.reward_preset is not None
+    buffer = load_minari_buffer(
+        dataset_id,
+        batch_size=parallel.share(config.batch_size),
+        root=config.datasets_root,
+        device=device,
+        **({} if raw else prepare),
+    )
+    if raw:  # the same rule as the evaluation environment, drawn once before training
+        buffer = relabel_buffer(
+            buffer, env_id, config.reward_preset, seed=config.dataset_seed, level=level, **prepare
+        )
+        penalties = int(buffer.data["next", "penalty"].sum())
+        print(
+            f"[udac] relabelled {len(buffer)} transitions ({config.reward_preset}, {level}): "
+            f"{penalties} penalties drawn"
+        )
+    # from the stored arrays, not the metadata's record: data changed in place are caught
+    digest = dataset_digest(dataset_id, config.datasets_root, recompute=True)
+    return dataset_id, digest, env_id, level, buffer
+
+
+def _describe_data(
+    config: TrainConfig, dataset_id: str, digest: str, env_id: str, level: str, buffer: Any
+) -> _RunData:
+    """The dimensions, action bounds and observation statistics of the loaded ``buffer``."""
+    from torchrl_udac.data import STEPS_KEY
+
+    data = buffer.data
+    if config.n_step != 1:
+        steps = data[STEPS_KEY].float().mean()
+        print(f"[udac] {config.n_step}-step critic targets: {steps:.2f} steps per transition")
+    obs_dim, act_dim = data["observation"].shape[-1], data["action"].shape[-1]
+    space = buffer.action_space
+    low = torch.as_tensor(space.low, dtype=torch.float32) if space is not None else -1.0
+    high = torch.as_tensor(space.high, dtype=torch.float32) if space is not None else 1.0
+    stats = buffer.observation_stats
+    return _RunData(dataset_id, digest, env_id, level, buffer, obs_dim, act_dim, low, high, stats)
+
+
+def _build_method(
+    config: TrainConfig, run_data: _RunData, device: torch.device
+) -> tuple[Any, dict[str, Any], dict[str, Any]]:
+    """The method's loss module (on ``device``), the ``OfflineTrainer`` arguments of its
+    gradient step and policy, and the builder's arguments the checkpoint records."""
+    from torchrl_udac.baselines import is_baseline, make_baseline
+    from torchrl_udac.trainers import make_udac
+
+    method = config.method_key
+    obs_dim, act_dim, low, high = run_data.obs_dim, run_data.act_dim, run_data.low, run_data.high
+    if is_baseline(method):
+        model_kwargs = config.baseline_kwargs()
+        algorithm = make_baseline(method, obs_dim, act_dim, low, high, **model_kwargs)
+        algorithm.stepper.check_finite_every = config.check_finite_every
+        loss = algorithm.loss.to(device)
+        model_kwargs = {"method": method, **algorithm.config}
+        method_kwargs: dict[str, Any] = {
+            "stepper": algorithm.stepper,
+            "policy": algorithm.policy.to(device),
+        }
+    else:
+        model_kwargs = config.model_kwargs()
+        _, _, loss = make_udac(obs_dim, act_dim, low, high, **model_kwargs)
+        loss = loss.to(device)
+        method_kwargs = {
+            "classifier_pretrain_steps": config.pretrain_steps,
+            "actor_warmup_steps": config.actor_warmup_steps,
+            "critic_lr": config.critic_lr,
+            "behavior_lr": config.behavior_lr,
+            "actor_lr": config.actor_lr,
+            "tau": config.tau,
+            "clip_grad_norm": config.clip_grad_norm,
+            "check_finite_every": config.check_finite_every,
+        }
+    return loss, method_kwargs, model_kwargs
+
+
+def _checkpoint_extra(run_data: _RunData, model_kwargs: dict[str, Any]) -> dict[str, Any]:
+    """What a checkpoint records beside the networks, to rebuild and evaluate the method."""
+    act_dim, stats = run_data.act_dim, run_data.stats
+    return {
+        "model": {
+            "observation_dim": run_data.obs_dim,
+            "action_dim": act_dim,
+            "action_low": torch.as_tensor(run_data.low).expand(act_dim).clone(),
+            "action_high": torch.as_tensor(run_data.high).expand(act_dim).clone(),
+            **model_kwargs,
+        },
+        "dataset_id": run_data.dataset_id,
+        "dataset_sha256": run_data.digest,
+        "env_id": run_data.env_id,
+        "reward_level": run_data.level,
+        "observation_stats": None if stats is None else stats.to_dict(),
+    }
+
+
+def _make_trainer(
+    config: TrainConfig,
+    parallel: Any,
+    run_data: _RunData,
+    env: Any,
+    checkpoint: Path,
+    device: torch.device,
+):
+    """The run's :class:`~torchrl_udac.trainers.OfflineTrainer`, from the same seeds and
+    networks on every rank; with ``--overwrite``, the old run's files are set aside first."""
+    from torchrl_udac._run_folder import set_aside
+    from torchrl_udac.evaluation.report import _write_csv
+    from torchrl_udac.trainers import OfflineTrainer, seed_everything
+
+    main_rank = parallel.is_main
+    output_dir = Path(config.output_dir)
+    seed_everything(config.seed)
+    loss, method_kwargs, model_kwargs = _build_method(config, run_data, device)
+    parallel.broadcast(loss)  # every rank starts from rank 0's networks
+    if config.overwrite and main_rank:  # the old run's files go before the new run's
+        moved = set_aside(output_dir)
+        if moved is not None:
+            print(f"[udac] --overwrite: the previous run's files are now in {moved}")
+    history_file = output_dir / "eval_history.csv"
+    trainer = OfflineTrainer(
+        loss,
+        run_data.buffer,
+        total_steps=config.steps,
+        **method_kwargs,
+        seed=parallel.seed(config.seed),
+        device=device,
+        logger=_make_logger(config.logger, output_dir) if main_rank else None,
+        log_interval=config.log_interval,
+        eval_env=env,
+        eval_interval=config.eval_interval if main_rank else 0,
+        eval_episodes=config.eval_interval_episodes,
+        eval_seed=config.eval_seed,
+        checkpoint_path=checkpoint if main_rank else None,  # rank 0 alone writes
+        checkpoint_interval=config.checkpoint_interval,
+        config=asdict(config),
+        extra=_checkpoint_extra(run_data, model_kwargs),
+        progress_bar=config.progress and main_rank,
+        on_evaluation=lambda step, result: _write_csv(history_file, trainer.evaluations),
+    )
+    parallel.attach(trainer.stepper)  # gradients averaged over the ranks before each step
+    return trainer
+
+
+def _train_and_evaluate(
+    config: TrainConfig, parallel: Any, trainer: Any, checkpoint: Path, resuming: bool
+) -> tuple[dict[str, Any], Any]:
+    """Resumes (when asked), trains and, on rank 0, evaluates the final policy; returns the
+    training's summary and the evaluation (``None`` on the other ranks)."""
+    from torchrl_udac.trainers import seed_everything
+
+    main_rank = parallel.is_main
+    if resuming:
+        print(f"[udac] resuming {checkpoint} at step {trainer.resume(checkpoint)}")
+        if parallel.world_size > 1:  # each rank's own stream again, from the step resumed at
+            seed_everything(parallel.seed(config.seed, trainer.step))
+    if main_rank:  # once a resume has been accepted, so that it describes the checkpoint
+        output_dir = Path(config.output_dir)
+        atomic_write_text(output_dir / "config.json", json.dumps(asdict(config), indent=1))
+    start_step = trainer.step
+    run = trainer.train()
+    if not main_rank:
+        return run, None
+    rate = run["updates_per_second"]
+    steps = f"{run['step']} steps"
+    if start_step:  # a resumed run: this attempt's steps, time and rate
+        steps = f"{run['step'] - start_step} steps (from step {start_step} to {run['step']})"
+    print(f"[udac] {steps} in {run['wall_time']:.1f} s ({rate:.2f} updates/s)")
+    return run, trainer.evaluate(config.eval_episodes, record_observations=True)
+
+
+def _train_validated(config: TrainConfig, parallel: Any = None) -> dict[str, Any]:
+    from torchrl_udac.data import check_dataset_matches_env
+    from torchrl_udac.trainers.distributed import DataParallel
+
+    parallel = parallel or DataParallel()
+    main_rank = parallel.is_main
+    device = parallel.device(config.device)
+    checkpoint, resuming, trained_on = _check_run_folder(config, main_rank)
+    dataset_id, digest, env_id, level, buffer = _load_data(config, parallel, device)
+    if resuming:
+        _check_same_data(checkpoint, trained_on, dataset_id, digest)
+    run_data = _describe_data(config, dataset_id, digest, env_id, level, buffer)
+    env = None  # rank 0 alone evaluates
+    if main_rank:
+        env = _make_eval_env(
+            run_data.env_id,
+            config.reward_preset,
+            device,
+            run_data.stats,
+            config.eval_num_envs,
+            run_data.level,
+        )
+    try:
+        if env is not None:  # before any network is built or step taken (rank 0 checks)
+            check_dataset_matches_env(run_data.buffer, env)
+        trainer = _make_trainer(config, parallel, run_data, env, checkpoint, device)
+        run, result = _train_and_evaluate(config, parallel, trainer, checkpoint, resuming)
+        if not main_rank:
+            return {}
+    except BaseException:
+        if env is not None:  # the error that stopped the run is the one shown
+            _close_keeping_threads(env, quiet=True)
+        raise
+    if env is not None:
+        _close_keeping_threads(env)
+    return _report(config, run_data, trainer, run, result)
+
+
+def _report(
+    config: TrainConfig, run_data: _RunData, trainer: Any, run: dict[str, Any], result: Any
+) -> dict[str, Any]:
+    """Prints the risk table and writes ``results.json``, ``results.md`` and the figures."""
+    from torchrl_udac.evaluation.report import _finish
+
+    return _finish(
+        result,
+        env_id=run_data.env_id,
+        method=config.display_name,
+        output_dir=Path(config.output_dir),
+        history=trainer.evaluations,
+        plots=config.plots,
+        observation_stats=run_data.stats,
+        extra={
+            "dataset_id": run_data.dataset_id,
+            "dataset_sha256": run_data.digest,
+            "algorithm": config.method_key,
+            "seed": config.seed,
+            "steps": run["step"],
+            "train_wall_time_s": run["wall_time"],
+            "updates_per_second": run["updates_per_second"],
+            "config": asdict(config),
+            "evaluations": trainer.evaluations,
+        },
+    )
