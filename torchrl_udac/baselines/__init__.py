@@ -19,6 +19,7 @@ from torchrl_udac.baselines.methods import (
     canonical_method,
     is_baseline,
     make_baseline,
+    make_method,
     udac_variant_kwargs,
 )
 from torchrl_udac.baselines.networks import (
@@ -50,6 +51,7 @@ __all__ = [
     "make_cql",
     "make_deterministic_actor",
     "make_iql",
+    "make_method",
     "make_qvalue",
     "make_state_value",
     "make_tanh_normal_actor",

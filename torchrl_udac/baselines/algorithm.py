@@ -1,4 +1,4 @@
-"""What a baseline builder returns: the policy, the loss module and its gradient step."""
+"""What every method's builder returns: the policy, the loss module and its gradient step."""
 
 from __future__ import annotations
 
@@ -9,8 +9,7 @@ from typing import Any
 import torch
 from tensordict.nn import TensorDictModuleBase
 from torchrl.objectives import LossModule
-
-from torchrl_udac.baselines.stepper import LossStepper
+from torchrl.trainers.trainers import OptimizationStepper
 
 __all__ = ["OfflineAlgorithm", "as_bounds", "hidden_sizes"]
 
@@ -23,14 +22,15 @@ class OfflineAlgorithm:
         name: the method's name in tables (e.g. ``"IQL"``).
         policy: the evaluation policy, acting in the environment's action box.
         loss: the TorchRL loss module (networks and target networks; what checkpoints hold).
-        stepper: its gradient step.
+        stepper: its gradient step (a :class:`~torchrl_udac.baselines.LossStepper`, or UDAC's
+            :class:`~torchrl_udac.trainers.UDACStepper`).
         config: the builder's arguments, plain types (to rebuild the method from a checkpoint).
     """
 
     name: str
     policy: TensorDictModuleBase
     loss: LossModule
-    stepper: LossStepper
+    stepper: OptimizationStepper
     config: dict[str, Any] = field(default_factory=dict)
 
     def trainer_kwargs(self) -> dict[str, Any]:

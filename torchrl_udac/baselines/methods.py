@@ -23,6 +23,7 @@ __all__ = [
     "canonical_method",
     "is_baseline",
     "make_baseline",
+    "make_method",
     "udac_variant_kwargs",
 ]
 
@@ -110,3 +111,32 @@ def make_baseline(
             "variants are built by torchrl_udac.trainers.make_udac)."
         )
     return BASELINES[key](observation_dim, action_dim, action_low, action_high, **kwargs)
+
+
+def make_method(
+    name: str,
+    observation_dim: int,
+    action_dim: int,
+    action_low: Any,
+    action_high: Any,
+    **kwargs: Any,
+) -> OfflineAlgorithm:
+    """Builds the method ``name`` (any of :data:`METHODS`) as an :class:`OfflineAlgorithm`: a UDAC
+    variant with :func:`~torchrl_udac.trainers.build_udac` (``kwargs`` are then its arguments,
+    the variant's settings already applied, see :func:`udac_variant_kwargs`), a baseline with
+    :func:`make_baseline`. The bundle is named after the method.
+
+    Examples:
+        >>> make_method("udac-neutral", 4, 2, -0.1, 0.1, hidden=8, num_steps=2).name
+        'UDAC-neutral'
+        >>> make_method("iql", 4, 2, -0.1, 0.1, hidden=8).name
+        'IQL'
+    """
+    key = canonical_method(name)
+    if key in BASELINES:
+        return make_baseline(key, observation_dim, action_dim, action_low, action_high, **kwargs)
+    from torchrl_udac.trainers.builder import build_udac
+
+    algorithm = build_udac(observation_dim, action_dim, action_low, action_high, **kwargs)
+    algorithm.name = METHODS[key]
+    return algorithm

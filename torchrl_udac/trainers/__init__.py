@@ -2,7 +2,7 @@
 over a fixed dataset, resumable checkpoints and their reloading, and a whole run from a
 :class:`TrainConfig` (:func:`run_training`, what ``udac train`` runs)."""
 
-from torchrl_udac.trainers.builder import make_udac
+from torchrl_udac.trainers.builder import build_udac, make_udac
 from torchrl_udac.trainers.checkpoint import (
     CheckpointError,
     atomic_torch_save,
@@ -30,6 +30,7 @@ __all__ = [
     "TrainConfig",
     "UDACStepper",
     "atomic_torch_save",
+    "build_udac",
     "check_finite",
     "check_state_dict_matches",
     "clip_gradients",

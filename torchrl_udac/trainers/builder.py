@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import TYPE_CHECKING, Any
 
 import torch
 
@@ -15,8 +16,12 @@ from torchrl_udac.modules import (
 )
 from torchrl_udac.modules.mlp import make_mlp
 from torchrl_udac.objectives import UDACLoss
+from torchrl_udac.trainers.stepper import UDACStepper
 
-__all__ = ["make_udac"]
+if TYPE_CHECKING:
+    from torchrl_udac.baselines.algorithm import OfflineAlgorithm
+
+__all__ = ["build_udac", "make_udac"]
 
 
 def make_udac(
@@ -160,3 +165,54 @@ def make_udac(
         num_policy_actions=num_policy_actions,
     )
     return actor, critic, loss
+
+
+def build_udac(
+    observation_dim: int,
+    action_dim: int,
+    action_low: float | Sequence[float] | torch.Tensor = -1.0,
+    action_high: float | Sequence[float] | torch.Tensor = 1.0,
+    *,
+    classifier_pretrain_steps: int = 0,
+    actor_warmup_steps: int = 0,
+    critic_lr: float = 1e-3,
+    behavior_lr: float = 1e-3,
+    actor_lr: float = 1e-4,
+    tau: float = 0.005,
+    clip_grad_norm: float | None = None,
+    check_finite_every: int = 1,
+    **model_kwargs: Any,
+) -> OfflineAlgorithm:
+    """UDAC as the same kind of bundle as the baselines' builders return: the policy, the loss
+    module, its gradient step and the builder's arguments.
+
+    The networks and the loss are :func:`make_udac`'s (``model_kwargs`` are its keyword
+    arguments); the gradient step is a :class:`~torchrl_udac.trainers.UDACStepper` with the
+    step's settings (``classifier_pretrain_steps`` to ``check_finite_every``, see there).
+
+    Returns:
+        An :class:`~torchrl_udac.baselines.OfflineAlgorithm` named ``"UDAC"``, whose ``config``
+        is ``model_kwargs`` (what rebuilds the networks from a checkpoint).
+
+    Examples:
+        >>> algorithm = build_udac(4, 2, -0.1, 0.1, hidden=8, num_steps=2, actor_lr=3e-4)
+        >>> algorithm.name, type(algorithm.stepper).__name__, algorithm.config
+        ('UDAC', 'UDACStepper', {'hidden': 8, 'num_steps': 2})
+        >>> algorithm.policy is algorithm.loss.actor_network
+        True
+    """
+    from torchrl_udac.baselines.algorithm import OfflineAlgorithm
+
+    actor, _, loss = make_udac(observation_dim, action_dim, action_low, action_high, **model_kwargs)
+    stepper = UDACStepper(
+        loss,
+        critic_lr=critic_lr,
+        behavior_lr=behavior_lr,
+        actor_lr=actor_lr,
+        tau=tau,
+        clip_grad_norm=clip_grad_norm,
+        classifier_pretrain_steps=classifier_pretrain_steps,
+        actor_warmup_steps=actor_warmup_steps,
+        check_finite_every=check_finite_every,
+    )
+    return OfflineAlgorithm("UDAC", actor, loss, stepper, dict(model_kwargs))

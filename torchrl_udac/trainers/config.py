@@ -261,6 +261,30 @@ class TrainConfig:
                 "warm-up steps or more steps."
             )
 
+    def builder_kwargs(self) -> dict[str, Any]:
+        """Keyword arguments of the method's builder,
+        :func:`~torchrl_udac.baselines.make_method`: :meth:`baseline_kwargs` for a TorchRL
+        baseline, :meth:`model_kwargs` and :meth:`step_kwargs` for a UDAC method."""
+        from torchrl_udac.baselines import is_baseline
+
+        if is_baseline(self.method_key):
+            return self.baseline_kwargs()
+        return {**self.model_kwargs(), **self.step_kwargs()}
+
+    def step_kwargs(self) -> dict[str, Any]:
+        """Keyword arguments of UDAC's gradient step (see
+        :func:`~torchrl_udac.trainers.build_udac`)."""
+        return {
+            "classifier_pretrain_steps": self.pretrain_steps,
+            "actor_warmup_steps": self.actor_warmup_steps,
+            "critic_lr": self.critic_lr,
+            "behavior_lr": self.behavior_lr,
+            "actor_lr": self.actor_lr,
+            "tau": self.tau,
+            "clip_grad_norm": self.clip_grad_norm,
+            "check_finite_every": self.check_finite_every,
+        }
+
     def baseline_kwargs(self) -> dict[str, Any]:
         """Keyword arguments of the TorchRL baseline's builder (see
         :func:`~torchrl_udac.baselines.make_baseline`)."""

@@ -51,8 +51,8 @@ def load_trained(
     ``"config"`` is the run's :class:`TrainConfig` as a dictionary. ``guidance_scale`` replaces the
     run's classifier guidance scale (UDAC only).
     """
-    from torchrl_udac.baselines import is_baseline, make_baseline
-    from torchrl_udac.trainers import check_state_dict_matches, load_checkpoint, make_udac
+    from torchrl_udac.baselines import make_method
+    from torchrl_udac.trainers import check_state_dict_matches, load_checkpoint
 
     path = Path(path)
     payload = load_checkpoint(path, map_location=device)
@@ -63,15 +63,12 @@ def load_trained(
     method = model.pop("method", "udac")
     obs_dim, act_dim = model.pop("observation_dim"), model.pop("action_dim")
     low, high = model.pop("action_low"), model.pop("action_high")
-    if is_baseline(method):
-        if guidance_scale is not None:
+    if guidance_scale is not None:
+        if "guidance_scale" not in model:  # a method without classifier guidance
             raise ValueError(f"guidance_scale (--guidance-scale) applies to UDAC, not to {method}.")
-        algorithm = make_baseline(method, obs_dim, act_dim, low, high, **model)
-        policy, loss = algorithm.policy, algorithm.loss
-    else:
-        if guidance_scale is not None:
-            model["guidance_scale"] = guidance_scale
-        policy, _, loss = make_udac(obs_dim, act_dim, low, high, **model)
+        model["guidance_scale"] = guidance_scale
+    algorithm = make_method(method, obs_dim, act_dim, low, high, **model)
+    policy, loss = algorithm.policy, algorithm.loss
     check_state_dict_matches(loss, payload["loss"], what=f"checkpoint {path}")
     loss.load_state_dict(payload["loss"])
     loss.to(device)

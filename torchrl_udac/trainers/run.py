@@ -227,35 +227,21 @@ def _build_method(
 ) -> tuple[Any, dict[str, Any], dict[str, Any]]:
     """The method's loss module (on ``device``), the ``OfflineTrainer`` arguments of its
     gradient step and policy, and the builder's arguments the checkpoint records."""
-    from torchrl_udac.baselines import is_baseline, make_baseline
-    from torchrl_udac.trainers import make_udac
+    from torchrl_udac.baselines import make_method
 
     method = config.method_key
-    obs_dim, act_dim, low, high = run_data.obs_dim, run_data.act_dim, run_data.low, run_data.high
-    if is_baseline(method):
-        model_kwargs = config.baseline_kwargs()
-        algorithm = make_baseline(method, obs_dim, act_dim, low, high, **model_kwargs)
-        algorithm.stepper.check_finite_every = config.check_finite_every
-        loss = algorithm.loss.to(device)
-        model_kwargs = {"method": method, **algorithm.config}
-        method_kwargs: dict[str, Any] = {
-            "stepper": algorithm.stepper,
-            "policy": algorithm.policy.to(device),
-        }
-    else:
-        model_kwargs = config.model_kwargs()
-        _, _, loss = make_udac(obs_dim, act_dim, low, high, **model_kwargs)
-        loss = loss.to(device)
-        method_kwargs = {
-            "classifier_pretrain_steps": config.pretrain_steps,
-            "actor_warmup_steps": config.actor_warmup_steps,
-            "critic_lr": config.critic_lr,
-            "behavior_lr": config.behavior_lr,
-            "actor_lr": config.actor_lr,
-            "tau": config.tau,
-            "clip_grad_norm": config.clip_grad_norm,
-            "check_finite_every": config.check_finite_every,
-        }
+    algorithm = make_method(
+        method,
+        run_data.obs_dim,
+        run_data.act_dim,
+        run_data.low,
+        run_data.high,
+        **config.builder_kwargs(),
+    )
+    algorithm.stepper.check_finite_every = config.check_finite_every  # baselines take it here
+    loss = algorithm.loss.to(device)
+    model_kwargs = {"method": method, **algorithm.config}
+    method_kwargs = {"stepper": algorithm.stepper, "policy": algorithm.policy.to(device)}
     return loss, method_kwargs, model_kwargs
 
 
