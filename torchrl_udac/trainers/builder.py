@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import inspect
 from collections.abc import Sequence
 from typing import TYPE_CHECKING, Any
 
@@ -52,6 +53,7 @@ def make_udac(
     conservative_weight: float = 0.0,
     num_conservative_actions: int = 10,
     num_policy_actions: int = 1,
+    **loss_kwargs: Any,
 ) -> tuple[PerturbationActor, torch.nn.Module, UDACLoss]:
     """Builds UDAC's actor, twin quantile critic and :class:`~torchrl_udac.objectives.UDACLoss`.
 
@@ -87,13 +89,17 @@ def make_udac(
             Defaults to 2.
         distortion: distortion risk measure of the actor (``"cvar"``, ``"wang"``, ``"cpw"``,
             ``"pow"``, ``"neutral"``). Defaults to ``"cvar"``.
-        distortion_params: its parameters; defaults to ``{"alpha": 0.1}`` for CVaR.
+        distortion_params: its parameters (``None``: the distortion's defaults, e.g. CVaR's
+            ``alpha = 0.1``).
         num_tau_samples, estimator, critic_reduction, behavior_grad, perturbation_penalty: see
             :class:`~torchrl_udac.objectives.DistortedActorLoss`.
         num_quantiles, num_target_quantiles, gamma, conservative_weight,
             num_conservative_actions, num_policy_actions: see
             :class:`~torchrl_udac.objectives.QuantileCriticLoss` (``conservative_weight`` 0, the
             default, as published).
+        **loss_kwargs: any other keyword argument of :class:`~torchrl_udac.objectives.UDACLoss`
+            (e.g. ``kappa``, ``num_conservative_quantiles``, ``conservative_temperature``),
+            with its default there.
 
     Returns:
         ``(actor, critic, loss)``.
@@ -102,6 +108,11 @@ def make_udac(
         >>> actor, critic, loss = make_udac(4, 2, -0.1, 0.1, hidden=16, num_steps=3)
         >>> type(loss).__name__, actor.lam, actor.behavior.num_steps
         ('UDACLoss', 0.25, 3)
+        >>> loss.actor_objective.distortion
+        CVaR(alpha=0.1)
+        >>> _, _, loss = make_udac(4, 2, hidden=8, kappa=2.0, conservative_temperature=0.5)
+        >>> loss.critic_loss.kappa, loss.critic_loss.conservative_temperature
+        (2.0, 0.5)
     """
     if observation_dim < 1 or action_dim < 1:
         raise ValueError(
@@ -113,8 +124,6 @@ def make_udac(
             "hidden and critic_hidden must be >= 1 and num_layers >= 2, got "
             f"hidden={hidden}, critic_hidden={critic_hidden}, num_layers={num_layers}."
         )
-    if distortion_params is None and distortion == "cvar":
-        distortion_params = {"alpha": 0.1}
     sizes = (hidden,) * num_layers
     classifier = (
         None
@@ -163,8 +172,13 @@ def make_udac(
         conservative_weight=conservative_weight,
         num_conservative_actions=num_conservative_actions,
         num_policy_actions=num_policy_actions,
+        **loss_kwargs,
     )
     return actor, critic, loss
+
+
+#: The keyword arguments of :func:`build_udac` that go to UDAC's gradient step.
+_STEP_ARGUMENTS = frozenset(inspect.signature(UDACStepper).parameters) - {"loss"}
 
 
 def build_udac(
@@ -172,27 +186,20 @@ def build_udac(
     action_dim: int,
     action_low: float | Sequence[float] | torch.Tensor = -1.0,
     action_high: float | Sequence[float] | torch.Tensor = 1.0,
-    *,
-    classifier_pretrain_steps: int = 0,
-    actor_warmup_steps: int = 0,
-    critic_lr: float = 1e-3,
-    behavior_lr: float = 1e-3,
-    actor_lr: float = 1e-4,
-    tau: float = 0.005,
-    clip_grad_norm: float | None = None,
-    check_finite_every: int = 1,
-    **model_kwargs: Any,
+    **kwargs: Any,
 ) -> OfflineAlgorithm:
     """UDAC as the same kind of bundle as the baselines' builders return: the policy, the loss
     module, its gradient step and the builder's arguments.
 
-    The networks and the loss are :func:`make_udac`'s (``model_kwargs`` are its keyword
-    arguments); the gradient step is a :class:`~torchrl_udac.trainers.UDACStepper` with the
-    step's settings (``classifier_pretrain_steps`` to ``check_finite_every``, see there).
+    Each keyword argument goes to the one that takes it, with that one's default: the gradient
+    step, a :class:`~torchrl_udac.trainers.UDACStepper` (``critic_lr``, ``behavior_lr``,
+    ``actor_lr``, ``tau``, ``clip_grad_norm``, ``classifier_pretrain_steps``,
+    ``actor_warmup_steps``, ``check_finite_every``), or the networks and the loss,
+    :func:`make_udac` (every other one).
 
     Returns:
         An :class:`~torchrl_udac.baselines.OfflineAlgorithm` named ``"UDAC"``, whose ``config``
-        is ``model_kwargs`` (what rebuilds the networks from a checkpoint).
+        holds :func:`make_udac`'s arguments (what rebuilds the networks from a checkpoint).
 
     Examples:
         >>> algorithm = build_udac(4, 2, -0.1, 0.1, hidden=8, num_steps=2, actor_lr=3e-4)
@@ -203,16 +210,6 @@ def build_udac(
     """
     from torchrl_udac.baselines.algorithm import OfflineAlgorithm
 
-    actor, _, loss = make_udac(observation_dim, action_dim, action_low, action_high, **model_kwargs)
-    stepper = UDACStepper(
-        loss,
-        critic_lr=critic_lr,
-        behavior_lr=behavior_lr,
-        actor_lr=actor_lr,
-        tau=tau,
-        clip_grad_norm=clip_grad_norm,
-        classifier_pretrain_steps=classifier_pretrain_steps,
-        actor_warmup_steps=actor_warmup_steps,
-        check_finite_every=check_finite_every,
-    )
-    return OfflineAlgorithm("UDAC", actor, loss, stepper, dict(model_kwargs))
+    step = {name: kwargs.pop(name) for name in list(kwargs) if name in _STEP_ARGUMENTS}
+    actor, _, loss = make_udac(observation_dim, action_dim, action_low, action_high, **kwargs)
+    return OfflineAlgorithm("UDAC", actor, loss, UDACStepper(loss, **step), kwargs)
