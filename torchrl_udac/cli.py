@@ -38,7 +38,8 @@ from torchrl_udac.trainers.reload import (
     evaluation_env,
     load_trained,
 )
-from torchrl_udac.trainers.run import _make_logger, _recipe_env, run_training
+from torchrl_udac.trainers.run import _make_logger, run_training
+from torchrl_udac.trainers.run_data import _recipe_env
 from torchrl_udac.trainers.threads import torch_threads
 from torchrl_udac.trainers.validation import _CRITIC_REDUCTIONS, _ESTIMATORS
 

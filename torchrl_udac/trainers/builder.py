@@ -40,19 +40,6 @@ def make_udac(
     guidance_scale: float = 0.0,
     guidance_class: int = 1,
     num_classes: int | None = 2,
-    distortion: str = "cvar",
-    distortion_params: dict | None = None,
-    num_tau_samples: int = 8,
-    estimator: str = "sample",
-    num_quantiles: int = 32,
-    num_target_quantiles: int = 32,
-    gamma: float = 0.99,
-    critic_reduction: str = "min",
-    behavior_grad: bool = False,
-    perturbation_penalty: float = 0.0,
-    conservative_weight: float = 0.0,
-    num_conservative_actions: int = 10,
-    num_policy_actions: int = 1,
     **loss_kwargs: Any,
 ) -> tuple[PerturbationActor, torch.nn.Module, UDACLoss]:
     """Builds UDAC's actor, twin quantile critic and :class:`~torchrl_udac.objectives.UDACLoss`.
@@ -87,19 +74,17 @@ def make_udac(
         guidance_class: the wanted class ``y*``. Defaults to 1.
         num_classes: classes of the guidance classifier; ``None`` builds no classifier.
             Defaults to 2.
-        distortion: distortion risk measure of the actor (``"cvar"``, ``"wang"``, ``"cpw"``,
-            ``"pow"``, ``"neutral"``). Defaults to ``"cvar"``.
-        distortion_params: its parameters (``None``: the distortion's defaults, e.g. CVaR's
-            ``alpha = 0.1``).
-        num_tau_samples, estimator, critic_reduction, behavior_grad, perturbation_penalty: see
-            :class:`~torchrl_udac.objectives.DistortedActorLoss`.
-        num_quantiles, num_target_quantiles, gamma, conservative_weight,
-            num_conservative_actions, num_policy_actions: see
-            :class:`~torchrl_udac.objectives.QuantileCriticLoss` (``conservative_weight`` 0, the
-            default, as published).
-        **loss_kwargs: any other keyword argument of :class:`~torchrl_udac.objectives.UDACLoss`
-            (e.g. ``kappa``, ``num_conservative_quantiles``, ``conservative_temperature``),
-            with its default there.
+        **loss_kwargs: the keyword arguments of :class:`~torchrl_udac.objectives.UDACLoss`,
+            passed through with its defaults: ``distortion`` (``"cvar"``, ``"wang"``,
+            ``"cpw"``, ``"pow"``, ``"neutral"``; ``"cvar"`` by default) and
+            ``distortion_params`` (``None``: the distortion's defaults, e.g. CVaR's
+            ``alpha = 0.1``); ``num_tau_samples``, ``estimator``, ``critic_reduction``,
+            ``behavior_grad``, ``perturbation_penalty`` (see
+            :class:`~torchrl_udac.objectives.DistortedActorLoss`); ``num_quantiles``,
+            ``num_target_quantiles``, ``kappa``, ``gamma``, ``conservative_weight`` (0, as
+            published), ``num_conservative_actions``, ``num_policy_actions``,
+            ``num_conservative_quantiles``, ``conservative_temperature`` (see
+            :class:`~torchrl_udac.objectives.QuantileCriticLoss`).
 
     Returns:
         ``(actor, critic, loss)``.
@@ -125,6 +110,46 @@ def make_udac(
             f"hidden={hidden}, critic_hidden={critic_hidden}, num_layers={num_layers}."
         )
     sizes = (hidden,) * num_layers
+    actor = _make_actor(
+        observation_dim,
+        action_dim,
+        action_low,
+        action_high,
+        sizes,
+        lam=lam,
+        num_steps=num_steps,
+        schedule=schedule,
+        num_classes=num_classes,
+        guidance_scale=guidance_scale,
+        guidance_class=guidance_class,
+    )
+    critic_sizes = sizes if critic_hidden is None else (critic_hidden,) * num_layers
+    critic = make_quantile_critic(
+        observation_dim,
+        action_dim,
+        feature_sizes=critic_sizes[: num_layers - 1],
+        head_sizes=critic_sizes[num_layers - 1 :],
+    )
+    loss = UDACLoss(actor, critic, **loss_kwargs)
+    return actor, critic, loss
+
+
+def _make_actor(
+    observation_dim: int,
+    action_dim: int,
+    action_low: float | Sequence[float] | torch.Tensor,
+    action_high: float | Sequence[float] | torch.Tensor,
+    sizes: tuple[int, ...],
+    *,
+    lam: float,
+    num_steps: int,
+    schedule: str,
+    num_classes: int | None,
+    guidance_scale: float,
+    guidance_class: int,
+) -> PerturbationActor:
+    """UDAC's actor (see :func:`make_udac`): the perturbation network over the diffusion
+    behaviour model and its guidance classifier, built in this order."""
     classifier = (
         None
         if num_classes is None
@@ -144,37 +169,11 @@ def make_udac(
         guidance_scale=guidance_scale,
         guidance_class=guidance_class,
     )
-    actor = PerturbationActor(
+    return PerturbationActor(
         behavior,
         lam=lam,
         perturbation=make_mlp(observation_dim + action_dim, action_dim, sizes),
     )
-    critic_sizes = sizes if critic_hidden is None else (critic_hidden,) * num_layers
-    critic = make_quantile_critic(
-        observation_dim,
-        action_dim,
-        feature_sizes=critic_sizes[: num_layers - 1],
-        head_sizes=critic_sizes[num_layers - 1 :],
-    )
-    loss = UDACLoss(
-        actor,
-        critic,
-        distortion=distortion,
-        distortion_params=distortion_params,
-        num_tau_samples=num_tau_samples,
-        estimator=estimator,
-        critic_reduction=critic_reduction,
-        behavior_grad=behavior_grad,
-        perturbation_penalty=perturbation_penalty,
-        num_quantiles=num_quantiles,
-        num_target_quantiles=num_target_quantiles,
-        gamma=gamma,
-        conservative_weight=conservative_weight,
-        num_conservative_actions=num_conservative_actions,
-        num_policy_actions=num_policy_actions,
-        **loss_kwargs,
-    )
-    return actor, critic, loss
 
 
 #: The keyword arguments of :func:`build_udac` that go to UDAC's gradient step.

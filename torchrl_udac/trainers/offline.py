@@ -40,14 +40,7 @@ from tqdm.auto import tqdm
 
 from torchrl_udac.evaluation import EvaluationResult, evaluate_policy
 from torchrl_udac.objectives import UDACLoss
-from torchrl_udac.trainers.checkpoint import (
-    CheckpointError,
-    check_state_dict_matches,
-    load_checkpoint,
-    save_checkpoint,
-    set_rng_state,
-)
-from torchrl_udac.trainers.guards import check_finite, floating_tensors
+from torchrl_udac.trainers.resumable import ResumableMixin
 from torchrl_udac.trainers.stepper import UDACStepper
 
 __all__ = ["OfflineCollector", "OfflineTrainer", "seed_everything"]
@@ -100,7 +93,54 @@ def _scalars(metrics: TensorDictBase | Mapping[str, Any]) -> dict[str, float]:
 _PROGRESS_INTERVAL = 10
 
 
-class OfflineTrainer:
+def _check_schedule(
+    total_steps: int,
+    classifier_pretrain_steps: int,
+    actor_warmup_steps: int,
+    *,
+    log_interval: int,
+    eval_interval: int,
+    checkpoint_interval: int,
+    has_eval_env: bool,
+) -> None:
+    """Refuses a step count or interval of :class:`OfflineTrainer` that cannot run."""
+    if int(total_steps) != total_steps or total_steps < 0:
+        raise ValueError(f"total_steps must be a non-negative integer, got {total_steps}.")
+    if classifier_pretrain_steps + max(actor_warmup_steps, 0) > total_steps:
+        raise ValueError(
+            f"classifier_pretrain_steps + actor_warmup_steps ({classifier_pretrain_steps} + "
+            f"{actor_warmup_steps}) cannot exceed total_steps ({total_steps})."
+        )
+    for name, value in (
+        ("log_interval", log_interval),
+        ("eval_interval", eval_interval),
+        ("checkpoint_interval", checkpoint_interval),
+    ):
+        if int(value) != value or value < 0:
+            raise ValueError(f"{name} must be a non-negative integer, got {value}.")
+    if eval_interval and not has_eval_env:
+        raise ValueError("eval_interval > 0 needs an eval_env.")
+
+
+def _gradient_step(
+    loss: UDACLoss | LossModule, stepper: OptimizationStepper | None, **step_arguments: Any
+) -> OptimizationStepper:
+    """The given ``stepper``, or a :class:`UDACStepper` of ``loss`` with ``step_arguments``;
+    refuses step arguments changed from their defaults beside a given stepper, which would
+    silently not apply."""
+    if stepper is None:
+        return UDACStepper(loss, **step_arguments)
+    defaults = inspect.signature(OfflineTrainer.__init__).parameters
+    changed = [name for name, value in step_arguments.items() if value != defaults[name].default]
+    if changed:
+        raise ValueError(
+            f"{', '.join(changed)}: arguments of the UDAC step, which the given stepper "
+            "replaces; configure the stepper itself and leave them at their defaults."
+        )
+    return stepper
+
+
+class OfflineTrainer(ResumableMixin):
     """Trains UDAC offline from a replay buffer, with evaluation, logging and checkpoints.
 
     Any other TorchRL loss module trains the same way when its gradient step is given as
@@ -190,48 +230,30 @@ class OfflineTrainer:
         stepper: OptimizationStepper | None = None,
         policy: TensorDictModuleBase | None = None,
     ) -> None:
-        if int(total_steps) != total_steps or total_steps < 0:
-            raise ValueError(f"total_steps must be a non-negative integer, got {total_steps}.")
-        if classifier_pretrain_steps + max(actor_warmup_steps, 0) > total_steps:
-            raise ValueError(
-                f"classifier_pretrain_steps + actor_warmup_steps ({classifier_pretrain_steps} + "
-                f"{actor_warmup_steps}) cannot exceed total_steps ({total_steps})."
-            )
-        for name, value in (
-            ("log_interval", log_interval),
-            ("eval_interval", eval_interval),
-            ("checkpoint_interval", checkpoint_interval),
-        ):
-            if int(value) != value or value < 0:
-                raise ValueError(f"{name} must be a non-negative integer, got {value}.")
-        if eval_interval and eval_env is None:
-            raise ValueError("eval_interval > 0 needs an eval_env.")
+        _check_schedule(
+            total_steps,
+            classifier_pretrain_steps,
+            actor_warmup_steps,
+            log_interval=log_interval,
+            eval_interval=eval_interval,
+            checkpoint_interval=checkpoint_interval,
+            has_eval_env=eval_env is not None,
+        )
         self.loss = loss
         self.replay_buffer = replay_buffer
         self.total_steps = int(total_steps)
-        step_arguments = {
-            "critic_lr": critic_lr,
-            "behavior_lr": behavior_lr,
-            "actor_lr": actor_lr,
-            "tau": tau,
-            "clip_grad_norm": clip_grad_norm,
-            "classifier_pretrain_steps": classifier_pretrain_steps,
-            "actor_warmup_steps": actor_warmup_steps,
-            "check_finite_every": check_finite_every,
-        }
-        if stepper is None:
-            stepper = UDACStepper(loss, **step_arguments)
-        else:
-            defaults = inspect.signature(OfflineTrainer.__init__).parameters
-            changed = [
-                name for name, value in step_arguments.items() if value != defaults[name].default
-            ]
-            if changed:
-                raise ValueError(
-                    f"{', '.join(changed)}: arguments of the UDAC step, which the given stepper "
-                    "replaces; configure the stepper itself and leave them at their defaults."
-                )
-        self.stepper = stepper
+        self.stepper = _gradient_step(
+            loss,
+            stepper,
+            critic_lr=critic_lr,
+            behavior_lr=behavior_lr,
+            actor_lr=actor_lr,
+            tau=tau,
+            clip_grad_norm=clip_grad_norm,
+            classifier_pretrain_steps=classifier_pretrain_steps,
+            actor_warmup_steps=actor_warmup_steps,
+            check_finite_every=check_finite_every,
+        )
         self._policy = policy
         self.device = torch.device(device)
         self.logger = logger
@@ -267,80 +289,6 @@ class OfflineTrainer:
         """The evaluated policy (a TorchRL module writing ``"action"``): the ``policy`` given,
         else the loss module's actor."""
         return self._policy if self._policy is not None else self.loss.actor_network
-
-    # ------------------------------------------------------------------ checkpoints
-    def _sampler_state(self) -> dict[str, Any]:
-        sampler = getattr(self.replay_buffer, "sampler", None)
-        state: dict[str, Any] = {}
-        if sampler is not None and hasattr(sampler, "state_dict"):
-            state["sampler"] = sampler.state_dict()
-        rng = getattr(self.replay_buffer, "_rng", None)
-        if isinstance(rng, torch.Generator):
-            state["generator"] = rng.get_state()
-        return state
-
-    def save(self, path: str | os.PathLike | None = None) -> Path:
-        """Writes a checkpoint (atomically) to ``path`` or ``checkpoint_path``.
-
-        Raises:
-            NonFiniteError: when a network, target network or optimiser state holds a NaN or an
-                infinity; nothing is written, so the file keeps the last finite checkpoint.
-        """
-        path = path if path is not None else self.checkpoint_path
-        if path is None:
-            raise ValueError("No checkpoint path: pass one or set checkpoint_path.")
-        optimizers = self.stepper.state_dict()["optimizers"]
-        state = {"loss": self.loss.state_dict(), "optimizers": optimizers}
-        check_finite(
-            dict(floating_tensors(state)),
-            step=self.step,
-            what="checkpoint",
-            hint=f"Refusing to write it: {path} keeps the last finite checkpoint.",
-        )
-        return save_checkpoint(
-            path,
-            step=self.step,
-            loss=self.loss,
-            optimizers=optimizers,
-            sampler_state=self._sampler_state(),
-            config=self.config,
-            extra={**self.extra, "evaluations": self.evaluations},
-        )
-
-    def resume(self, path: str | os.PathLike | None = None) -> int:
-        """Loads a checkpoint (networks, targets, optimisers, sampler, RNG states, step) so that
-        :meth:`train` continues the run exactly where it stopped. Returns the step.
-
-        Raises:
-            CheckpointError: when the file is corrupt or does not fit this trainer's model.
-        """
-        path = path if path is not None else self.checkpoint_path
-        if path is None:
-            raise ValueError("No checkpoint path: pass one or set checkpoint_path.")
-        # On the CPU: RNG and sampler states must be CPU tensors; the loss and the optimisers
-        # copy their entries onto their parameters' device.
-        payload = load_checkpoint(path, map_location="cpu")
-        check_state_dict_matches(self.loss, payload["loss"], what=f"checkpoint {path}")
-        if payload["step"] > self.total_steps:
-            raise CheckpointError(
-                f"Checkpoint {path} is at step {payload['step']}, beyond this run's "
-                f"total_steps={self.total_steps}."
-            )
-        self.loss.load_state_dict(payload["loss"])
-        try:
-            self.stepper.load_state_dict(
-                {"steps_done": payload["step"], "optimizers": payload["optimizers"]}
-            )
-        except (ValueError, KeyError, RuntimeError) as err:
-            raise CheckpointError(f"Checkpoint {path} does not fit this trainer: {err}") from err
-        sampler_state = payload["sampler"]
-        if "sampler" in sampler_state:
-            self.replay_buffer.sampler.load_state_dict(sampler_state["sampler"])
-        if "generator" in sampler_state:
-            self.replay_buffer._rng.set_state(sampler_state["generator"])
-        set_rng_state(payload["rng"])
-        self.evaluations = list(payload["extra"].get("evaluations", []))
-        return self.step
 
     # ------------------------------------------------------------------ training
     def evaluate(self, num_episodes: int | None = None, **kwargs: Any) -> EvaluationResult:
