@@ -11,7 +11,7 @@ from tensordict.nn import TensorDictModuleBase
 from torchrl.objectives import LossModule
 from torchrl.trainers.trainers import OptimizationStepper
 
-__all__ = ["OfflineAlgorithm", "as_bounds", "hidden_sizes"]
+__all__ = ["OfflineAlgorithm", "as_bounds", "builder_config", "hidden_sizes"]
 
 
 @dataclass
@@ -71,3 +71,21 @@ def hidden_sizes(hidden: int, num_layers: int) -> tuple[int, ...]:
             f"hidden and num_layers must be positive, got hidden={hidden}, num_layers={num_layers}."
         )
     return (int(hidden),) * int(num_layers)
+
+
+#: The arguments of every builder that describe the data, not the method.
+_DATA_ARGUMENTS = ("observation_dim", "action_dim", "action_low", "action_high")
+
+
+def builder_config(arguments: dict[str, Any], **converted: Any) -> dict[str, Any]:
+    """A builder's :attr:`OfflineAlgorithm.config`: its keyword ``arguments`` (its
+    ``locals()`` on entry) less those describing the data, with ``converted`` values replacing
+    their entries.
+
+    Examples:
+        >>> builder_config({"observation_dim": 4, "action_dim": 2, "hidden": 8, "delay": 2.0},
+        ...                delay=2)
+        {'hidden': 8, 'delay': 2}
+    """
+    config = {key: value for key, value in arguments.items() if key not in _DATA_ARGUMENTS}
+    return {**config, **converted}

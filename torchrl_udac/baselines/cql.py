@@ -8,7 +8,12 @@ import torch
 from torchrl.objectives import CQLLoss
 
 from torchrl_udac.baselines.action_scaling import scaled_policy, unit_batch_fn
-from torchrl_udac.baselines.algorithm import OfflineAlgorithm, as_bounds, hidden_sizes
+from torchrl_udac.baselines.algorithm import (
+    OfflineAlgorithm,
+    as_bounds,
+    builder_config,
+    hidden_sizes,
+)
 from torchrl_udac.baselines.networks import make_qvalue, make_tanh_normal_actor, unit_action_spec
 from torchrl_udac.baselines.stepper import LossStepper, UpdateGroup, parameters_of
 
@@ -75,6 +80,7 @@ def make_cql(
         >>> type(algo.loss).__name__, sorted(algo.stepper.optimizers)
         ('CQLLoss', ['actor', 'alpha', 'qvalue'])
     """
+    config = builder_config(locals(), bc_steps=int(bc_steps))
     for name, value in (("actor_lr", actor_lr), ("critic_lr", critic_lr), ("alpha_lr", alpha_lr)):
         if not value > 0:
             raise ValueError(f"{name} must be positive, got {value}.")
@@ -113,23 +119,6 @@ def make_cql(
         clip_grad_norm=clip_grad_norm,
         batch_fn=unit_batch_fn(low, high),
     )
-    config = {
-        "hidden": hidden,
-        "num_layers": num_layers,
-        "gamma": gamma,
-        "actor_lr": actor_lr,
-        "critic_lr": critic_lr,
-        "alpha_lr": alpha_lr,
-        "tau": tau,
-        "temperature": temperature,
-        "min_q_weight": min_q_weight,
-        "num_random": num_random,
-        "max_q_backup": max_q_backup,
-        "deterministic_backup": deterministic_backup,
-        "loss_function": loss_function,
-        "bc_steps": int(bc_steps),
-        "clip_grad_norm": clip_grad_norm,
-    }
     return OfflineAlgorithm("CQL", scaled_policy(actor, low, high), loss, stepper, config)
 
 

@@ -8,7 +8,12 @@ import torch
 from torchrl.objectives import IQLLoss
 
 from torchrl_udac.baselines.action_scaling import scaled_policy, unit_batch_fn
-from torchrl_udac.baselines.algorithm import OfflineAlgorithm, as_bounds, hidden_sizes
+from torchrl_udac.baselines.algorithm import (
+    OfflineAlgorithm,
+    as_bounds,
+    builder_config,
+    hidden_sizes,
+)
 from torchrl_udac.baselines.networks import make_qvalue, make_state_value, make_tanh_normal_actor
 from torchrl_udac.baselines.stepper import LossStepper, UpdateGroup, parameters_of
 
@@ -66,6 +71,7 @@ def make_iql(
         >>> type(algo.loss).__name__, sorted(algo.stepper.optimizers)
         ('IQLLoss', ['actor', 'qvalue', 'value'])
     """
+    config = builder_config(locals())
     if not 0 < expectile < 1:
         raise ValueError(f"expectile must lie in (0, 1), got {expectile}.")
     if not temperature > 0:
@@ -98,15 +104,4 @@ def make_iql(
     stepper = LossStepper(
         loss, groups, tau=tau, clip_grad_norm=clip_grad_norm, batch_fn=unit_batch_fn(low, high)
     )
-    config = {
-        "hidden": hidden,
-        "num_layers": num_layers,
-        "expectile": expectile,
-        "temperature": temperature,
-        "gamma": gamma,
-        "lr": lr,
-        "tau": tau,
-        "loss_function": loss_function,
-        "clip_grad_norm": clip_grad_norm,
-    }
     return OfflineAlgorithm("IQL", scaled_policy(actor, low, high), loss, stepper, config)

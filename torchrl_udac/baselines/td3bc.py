@@ -8,7 +8,12 @@ import torch
 from torchrl.objectives import TD3BCLoss
 
 from torchrl_udac.baselines.action_scaling import scaled_policy, unit_batch_fn
-from torchrl_udac.baselines.algorithm import OfflineAlgorithm, as_bounds, hidden_sizes
+from torchrl_udac.baselines.algorithm import (
+    OfflineAlgorithm,
+    as_bounds,
+    builder_config,
+    hidden_sizes,
+)
 from torchrl_udac.baselines.networks import make_deterministic_actor, make_qvalue, unit_action_spec
 from torchrl_udac.baselines.stepper import LossStepper, UpdateGroup, parameters_of
 
@@ -70,6 +75,7 @@ def make_td3bc(
         >>> type(algo.loss).__name__, algo.stepper.groups["actor"].every
         ('TD3BCLoss', 2)
     """
+    config = builder_config(locals(), policy_delay=int(policy_delay))
     if not alpha > 0:
         raise ValueError(f"alpha must be positive, got {alpha}.")
     if not lr > 0:
@@ -107,17 +113,4 @@ def make_td3bc(
         clip_grad_norm=clip_grad_norm,
         batch_fn=unit_batch_fn(low, high),
     )
-    config = {
-        "hidden": hidden,
-        "num_layers": num_layers,
-        "alpha": alpha,
-        "policy_noise": policy_noise,
-        "noise_clip": noise_clip,
-        "policy_delay": int(policy_delay),
-        "gamma": gamma,
-        "lr": lr,
-        "tau": tau,
-        "loss_function": loss_function,
-        "clip_grad_norm": clip_grad_norm,
-    }
     return OfflineAlgorithm("TD3+BC", scaled_policy(actor, low, high), loss, stepper, config)
