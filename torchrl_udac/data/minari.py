@@ -13,13 +13,8 @@ The transitions use the project's keys: "observation", "action", "episode",
 
 from __future__ import annotations
 
-import errno
 import os
-import shutil
-import socket
-import tempfile
 import warnings
-import weakref
 from collections.abc import Callable, Sequence
 from typing import Any
 
@@ -28,7 +23,7 @@ import numpy as np
 import torch
 from minari import MinariDataset
 from tensordict import TensorDict, TensorDictBase
-from torchrl.data import TensorDictReplayBuffer, TensorStorage
+from torchrl.data import TensorStorage
 from torchrl.data.replay_buffers.samplers import RandomSampler, Sampler
 from torchrl.data.replay_buffers.writers import ImmutableDatasetWriter
 
@@ -37,10 +32,11 @@ from torchrl_udac.data.multistep import check_n_step_arguments, n_step_transitio
 from torchrl_udac.data.normalization import (
     check_reward_scale,
     normalize_observations_,
-    observation_norm_transform,
     observation_stats,
     scale_rewards_,
 )
+from torchrl_udac.data.replay import DatasetReplayBuffer, check_dataset_matches_env
+from torchrl_udac.data.scratch import _scratch_copy, remove_stale_scratch  # noqa: F401
 from torchrl_udac.data.store import COLLECT_HINT, dataset_exists, dataset_path, datasets_root
 
 __all__ = [
@@ -52,52 +48,6 @@ __all__ = [
 ]
 
 LabelFn = Callable[[TensorDictBase], torch.Tensor]
-
-
-class DatasetReplayBuffer(TensorDictReplayBuffer):
-    """A read-only :class:`~torchrl.data.TensorDictReplayBuffer` over an offline dataset.
-
-    Besides sampling, it remembers where its data came from and how it was transformed, so the
-    evaluation side can reproduce it.
-
-    Attributes:
-        dataset_id: the dataset's id.
-        observation_space: the dataset's observation space (a gymnasium space), if known.
-        action_space: the dataset's action space, if known (its bounds clip the policy).
-        metadata: the dataset's metadata dict (JSON-like), if any.
-        observation_stats: ``TensorDict(loc, scale)`` when observations were normalised.
-        reward_scale: the factor the rewards were multiplied by.
-    """
-
-    def __init__(
-        self,
-        *,
-        dataset_id: str,
-        observation_space: gym.Space | None = None,
-        action_space: gym.Space | None = None,
-        metadata: dict[str, Any] | None = None,
-        observation_stats: TensorDictBase | None = None,
-        reward_scale: float = 1.0,
-        **kwargs: Any,
-    ) -> None:
-        super().__init__(**kwargs)
-        self.dataset_id = dataset_id
-        self.observation_space = observation_space
-        self.action_space = action_space
-        self.metadata = dict(metadata or {})
-        self.observation_stats = observation_stats
-        self.reward_scale = reward_scale
-
-    @property
-    def data(self) -> TensorDictBase:
-        """All transitions, as the storage's TensorDict (no copy)."""
-        return self.storage._storage[: len(self)]
-
-    def observation_norm(self):
-        """The :class:`~torchrl.envs.ObservationNorm` matching the training data, or ``None``."""
-        if self.observation_stats is None:
-            return None
-        return observation_norm_transform(self.observation_stats)
 
 
 def _missing_dataset_error(dataset_id: str, root: str | os.PathLike | None) -> FileNotFoundError:
@@ -134,89 +84,6 @@ def _info_array(infos: dict | None, key: str, steps: int, episode: int) -> np.nd
 #: How far outside the action space (as a share of its width) an action may lie before the
 #: loader warns.
 ACTION_TOLERANCE = 0.1
-_SCRATCH_PREFIX = "udac-"
-
-
-def _pid_alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:  # another user's process
-        return True
-    return True
-
-
-def _scratch_owner() -> str:
-    """``<pid>@<host>@``: whose scratch copy a folder is (the host keeps machines that share a
-    temporary folder apart)."""
-    return f"{os.getpid()}@{socket.gethostname().replace('@', '_')}@"
-
-
-def remove_stale_scratch(scratch_dir: str | os.PathLike | None = None) -> list[str]:
-    """Removes the scratch copies (``udac-<pid>@<host>@...`` folders) that processes of this
-    host no longer alive left in ``scratch_dir`` (default: the system temporary folder), e.g.
-    after a ``kill -9``; returns the removed paths. Copies of live processes or of other hosts,
-    and other files, are left alone.
-    """
-    parent = tempfile.gettempdir() if scratch_dir is None else os.fspath(scratch_dir)
-    host = _scratch_owner().split("@")[1]
-    removed = []
-    try:
-        names = os.listdir(parent)
-    except OSError:
-        return removed
-    for name in names:
-        parts = name[len(_SCRATCH_PREFIX) :].split("@", 2)
-        if not name.startswith(_SCRATCH_PREFIX) or len(parts) != 3 or parts[1] != host:
-            continue
-        path = os.path.join(parent, name)
-        if parts[0].isdigit() and not _pid_alive(int(parts[0])) and os.path.isdir(path):
-            shutil.rmtree(path, ignore_errors=True)
-            removed.append(path)
-    return removed
-
-
-def _make_scratch(scratch_dir: str | os.PathLike | None, dataset_id: str) -> str:
-    if scratch_dir is not None:
-        os.makedirs(scratch_dir, exist_ok=True)
-    remove_stale_scratch(scratch_dir)
-    prefix = _SCRATCH_PREFIX + _scratch_owner() + dataset_id.replace("/", "_") + "-"
-    return tempfile.mkdtemp(prefix=prefix, dir=scratch_dir)
-
-
-def _scratch_full_error(folder: str, needed: int, free: int | None) -> OSError:
-    have = "" if free is None else f", {free / 2**20:.1f} MiB free"
-    return OSError(
-        errno.ENOSPC,
-        f"Not enough space for the dataset's scratch copy in {os.path.dirname(folder)} "
-        f"({needed / 2**20:.1f} MiB needed{have}). Free some space, or point TMPDIR (or "
-        "scratch_dir=) to a disk with room.",
-    )
-
-
-def _reserve(folder: str, needed: int) -> None:
-    """Allocates the memory-mapped files' blocks now, so that a full disk is an error here
-    rather than a SIGBUS at the first write into a page the disk cannot hold."""
-    free = shutil.disk_usage(folder).free
-    if free < needed:
-        raise _scratch_full_error(folder, needed, free)
-    for parent, _, files in os.walk(folder):
-        for name in files:
-            path = os.path.join(parent, name)
-            size = os.path.getsize(path)
-            if size == 0 or not hasattr(os, "posix_fallocate"):
-                continue
-            fd = os.open(path, os.O_RDWR)
-            try:
-                os.posix_fallocate(fd, 0, size)
-            except OSError as err:
-                if err.errno in (errno.ENOSPC, errno.EDQUOT):
-                    raise _scratch_full_error(folder, needed, None) from err
-                if err.errno not in (errno.EOPNOTSUPP, errno.EINVAL, errno.ENOSYS):
-                    raise
-            finally:
-                os.close(fd)
 
 
 def _warn_far_actions(dataset_id: str, actions: torch.Tensor, space: gym.Space) -> None:
@@ -237,6 +104,80 @@ def _warn_far_actions(dataset_id: str, actions: torch.Tensor, space: gym.Space) 
             "so check the dataset's actions or its action space.",
             stacklevel=3,
         )
+
+
+def _layout(
+    n: int, obs_shape: tuple[int, ...], act_shape: tuple[int, ...], flag_dtypes: dict
+) -> TensorDict:
+    """The fields of ``n`` transitions, as expanded empty tensors (no memory yet)."""
+
+    def _empty(shape, dtype=torch.float32):
+        return torch.empty((), dtype=dtype).expand(n, *shape)
+
+    return TensorDict(
+        {
+            "observation": _empty(obs_shape),
+            "action": _empty(act_shape),
+            "episode": _empty((), torch.int64),
+            "next": {
+                "observation": _empty(obs_shape),
+                "reward": _empty((1,)),
+                "terminated": _empty((1,), torch.bool),
+                "truncated": _empty((1,), torch.bool),
+                "done": _empty((1,), torch.bool),
+                **{k: _empty((1,), dt) for k, dt in flag_dtypes.items()},
+            },
+        },
+        batch_size=[n],
+    )
+
+
+def _copy_episode(
+    td: TensorDict,
+    sl: slice,
+    episode: Any,
+    flag_dtypes: dict,
+    nonfinite: dict[str, int],
+    context: tuple[str, tuple[int, ...], tuple[int, ...], int],
+) -> None:
+    """Writes one Minari episode into the transitions ``td[sl]`` and counts its non-finite
+    values into ``nonfinite``; ``context``: the dataset's id, its observation and action shapes
+    and the first episode's id (for the errors)."""
+    dataset_id, obs_shape, act_shape, first_id = context
+    steps = sl.stop - sl.start
+    nxt = td.get("next")
+    obs = np.asarray(episode.observations, dtype=np.float32)
+    act = np.asarray(episode.actions, dtype=np.float32)
+    rew = np.asarray(episode.rewards, dtype=np.float32)
+    if obs.shape != (steps + 1, *obs_shape) or act.shape != (steps, *act_shape):
+        raise ValueError(
+            f"Episode {episode.id} of {dataset_id!r}: observations {obs.shape} / actions "
+            f"{act.shape} do not match {steps} steps of spaces {obs_shape} / {act_shape}."
+        )
+    for name, arr in (("observations", obs), ("actions", act), ("rewards", rew)):
+        nonfinite[name] += int(arr.size - np.count_nonzero(np.isfinite(arr)))
+    term = np.asarray(episode.terminations, dtype=bool).reshape(steps, 1)
+    trunc = np.asarray(episode.truncations, dtype=bool).reshape(steps, 1)
+    td["observation"][sl] = torch.from_numpy(obs[:-1])
+    nxt["observation"][sl] = torch.from_numpy(obs[1:])
+    td["action"][sl] = torch.from_numpy(act)
+    td["episode"][sl] = int(episode.id)
+    nxt["reward"][sl] = torch.from_numpy(rew).reshape(steps, 1)
+    nxt["terminated"][sl] = torch.from_numpy(term)
+    nxt["truncated"][sl] = torch.from_numpy(trunc)
+    nxt["done"][sl] = torch.from_numpy(term | trunc)
+    for key, dtype in flag_dtypes.items():
+        value = _info_array(episode.infos, key, steps, int(episode.id))
+        if value is None:
+            raise ValueError(
+                f"Episode {episode.id} of {dataset_id!r} lacks info {key!r} that episode "
+                f"{first_id} has; pass info_keys=() to skip it."
+            )
+        value = torch.from_numpy(np.ascontiguousarray(value[:, :1])).to(dtype)
+        if dtype == torch.float32:
+            nonfinite.setdefault(f"infos[{key!r}]", 0)
+            nonfinite[f"infos[{key!r}]"] += int((~torch.isfinite(value)).sum())
+        nxt[key][sl] = value
 
 
 def minari_to_tensordict(
@@ -292,43 +233,9 @@ def minari_to_tensordict(
         value = _info_array(first.infos, key, len(first.rewards), int(first.id))
         if value is not None:
             flag_dtypes[key] = torch.bool if value.dtype == np.bool_ else torch.float32
-
-    def _empty(shape, dtype=torch.float32):
-        return torch.empty((), dtype=dtype).expand(n, *shape)
-
-    layout = TensorDict(
-        {
-            "observation": _empty(obs_shape),
-            "action": _empty(act_shape),
-            "episode": _empty((), torch.int64),
-            "next": {
-                "observation": _empty(obs_shape),
-                "reward": _empty((1,)),
-                "terminated": _empty((1,), torch.bool),
-                "truncated": _empty((1,), torch.bool),
-                "done": _empty((1,), torch.bool),
-                **{k: _empty((1,), dt) for k, dt in flag_dtypes.items()},
-            },
-        },
-        batch_size=[n],
-    )
-    prefix = _make_scratch(scratch_dir, dataset_id)
-    try:
-        td = layout.memmap_like(prefix)
-        _reserve(prefix, int(layout.bytes()))
-    except OSError as err:
-        shutil.rmtree(prefix, ignore_errors=True)
-        if err.errno in (errno.ENOSPC, errno.EDQUOT) and "scratch copy" not in str(err):
-            raise _scratch_full_error(prefix, int(layout.bytes()), None) from err
-        raise
-    except BaseException:
-        shutil.rmtree(prefix, ignore_errors=True)
-        raise
-    weakref.finalize(td, shutil.rmtree, prefix, True)
-
+    td = _scratch_copy(_layout(n, obs_shape, act_shape, flag_dtypes), scratch_dir, dataset_id)
     nonfinite = {"observations": 0, "actions": 0, "rewards": 0}
     offset = 0
-    nxt = td.get("next")
     for episode in dataset.iterate_episodes():
         steps = len(episode.rewards)
         if steps == 0:
@@ -337,39 +244,8 @@ def minari_to_tensordict(
             raise ValueError(
                 f"Minari dataset {dataset_id!r} holds more steps than its metadata says ({n})."
             )
-        obs = np.asarray(episode.observations, dtype=np.float32)
-        act = np.asarray(episode.actions, dtype=np.float32)
-        rew = np.asarray(episode.rewards, dtype=np.float32)
-        if obs.shape != (steps + 1, *obs_shape) or act.shape != (steps, *act_shape):
-            raise ValueError(
-                f"Episode {episode.id} of {dataset_id!r}: observations {obs.shape} / actions "
-                f"{act.shape} do not match {steps} steps of spaces {obs_shape} / {act_shape}."
-            )
-        for name, arr in (("observations", obs), ("actions", act), ("rewards", rew)):
-            nonfinite[name] += int(arr.size - np.count_nonzero(np.isfinite(arr)))
-        term = np.asarray(episode.terminations, dtype=bool).reshape(steps, 1)
-        trunc = np.asarray(episode.truncations, dtype=bool).reshape(steps, 1)
-        sl = slice(offset, offset + steps)
-        td["observation"][sl] = torch.from_numpy(obs[:-1])
-        nxt["observation"][sl] = torch.from_numpy(obs[1:])
-        td["action"][sl] = torch.from_numpy(act)
-        td["episode"][sl] = int(episode.id)
-        nxt["reward"][sl] = torch.from_numpy(rew).reshape(steps, 1)
-        nxt["terminated"][sl] = torch.from_numpy(term)
-        nxt["truncated"][sl] = torch.from_numpy(trunc)
-        nxt["done"][sl] = torch.from_numpy(term | trunc)
-        for key, dtype in flag_dtypes.items():
-            value = _info_array(episode.infos, key, steps, int(episode.id))
-            if value is None:
-                raise ValueError(
-                    f"Episode {episode.id} of {dataset_id!r} lacks info {key!r} that episode "
-                    f"{first.id} has; pass info_keys=() to skip it."
-                )
-            value = torch.from_numpy(np.ascontiguousarray(value[:, :1])).to(dtype)
-            if dtype == torch.float32:
-                nonfinite.setdefault(f"infos[{key!r}]", 0)
-                nonfinite[f"infos[{key!r}]"] += int((~torch.isfinite(value)).sum())
-            nxt[key][sl] = value
+        context = (dataset_id, obs_shape, act_shape, int(first.id))
+        _copy_episode(td, slice(offset, offset + steps), episode, flag_dtypes, nonfinite, context)
         offset += steps
     if offset != n:
         raise ValueError(
@@ -528,54 +404,3 @@ def load_minari_buffer(
         writer=ImmutableDatasetWriter(),
         batch_size=batch_size,
     )
-
-
-def _sizes_of_data(td_or_buffer: Any) -> tuple[int, int]:
-    if isinstance(td_or_buffer, TensorDictReplayBuffer):
-        sample = td_or_buffer[:1]
-    elif isinstance(td_or_buffer, TensorDictBase):
-        sample = td_or_buffer
-    else:
-        raise TypeError(
-            f"Expected a TensorDict or a TensorDictReplayBuffer, got {type(td_or_buffer).__name__}."
-        )
-    return int(sample.get("observation").shape[-1]), int(sample.get("action").shape[-1])
-
-
-def _sizes_of_env(env: Any) -> tuple[int, int]:
-    if isinstance(env, gym.Env):
-        return int(np.prod(env.observation_space.shape)), int(np.prod(env.action_space.shape))
-    return int(env.observation_spec["observation"].shape[-1]), int(env.action_spec.shape[-1])
-
-
-def check_dataset_matches_env(td_or_buffer: Any, env: Any) -> None:
-    """Raise if the dataset's observation or action size differs from the environment's.
-
-    Args:
-        td_or_buffer: transitions (TensorDict) or a replay buffer of them.
-        env: a TorchRL environment (``observation_spec["observation"]``, ``action_spec``) or a
-            gymnasium environment.
-
-    Raises:
-        ValueError: naming both sizes of each mismatch.
-
-    Examples:
-        >>> from tensordict import TensorDict
-        >>> td = TensorDict({"observation": torch.zeros(2, 4), "action": torch.zeros(2, 2)}, [2])
-        >>> env = gym.make("Pendulum-v1")  # observation 3, action 1
-        >>> check_dataset_matches_env(td, env)
-        Traceback (most recent call last):
-        ...
-        ValueError: Dataset and environment do not match: observation size 4 in the dataset vs 3 in the environment; action size 2 in the dataset vs 1 in the environment.
-    """
-    data_obs, data_act = _sizes_of_data(td_or_buffer)
-    env_obs, env_act = _sizes_of_env(env)
-    problems = []
-    if data_obs != env_obs:
-        problems.append(
-            f"observation size {data_obs} in the dataset vs {env_obs} in the environment"
-        )
-    if data_act != env_act:
-        problems.append(f"action size {data_act} in the dataset vs {env_act} in the environment")
-    if problems:
-        raise ValueError("Dataset and environment do not match: " + "; ".join(problems) + ".")
