@@ -155,7 +155,7 @@ def test_two_gloo_ranks_take_the_step_of_one_process(tmp_path):
 def _train_worker(rank: int, world: int, port: int, runs: list[list[str]], out: str) -> None:
     """``udac train`` with each argument list of ``runs`` in turn, in one process group (as
     ``torchrun`` would start each); records the steps at which each rank saved a checkpoint."""
-    import torchrl_udac.trainers.offline as offline
+    import torchrl_udac.trainers.resumable as offline
     from torchrl_udac.cli import main
 
     _init(rank, world, port)
