@@ -21,13 +21,12 @@ from torchrl_udac.envs.make import (
 )
 from torchrl_udac.envs.regions import inside_disc, sample_outside_disc
 from torchrl_udac.envs.relabel import relabel_rewards, split_episode_ids
+from torchrl_udac.envs.reward_transform import SeededTransformedEnv, StochasticRewardTransform
 from torchrl_udac.envs.risky_ant import RiskyAntEnv, ant_reward, risky_ant_xml
 from torchrl_udac.envs.risky_pointmass import RiskyPointMassEnv, pointmass_reward
 from torchrl_udac.envs.stochastic_rewards import (
     RewardRule,
     RuleOutcome,
-    SeededTransformedEnv,
-    StochasticRewardTransform,
     apply_reward_rule,
     env_family,
     get_reward_rule,

@@ -7,7 +7,7 @@
   ``info["penalty"]`` into ``("next", "risky")`` and ``("next", "penalty")`` (bool ``[*B, 1]``);
 * any Gymnasium MuJoCo id (``"HalfCheetah-v5"``, ``"Hopper-v5"``, ``"Walker2d-v5"``, ...), with
   ``DoubleToFloat`` (float32 observations, as the datasets store them) and, when
-  ``reward_preset`` is given, the :class:`~torchrl_udac.envs.stochastic_rewards.StochasticRewardTransform`
+  ``reward_preset`` is given, the :class:`~torchrl_udac.envs.reward_transform.StochasticRewardTransform`
   of that preset and the benchmark's horizon (200 HalfCheetah, 500 Hopper/Walker2d) as the
   Gymnasium time limit. Without a preset no risky/penalty keys are written and Gymnasium's own
   horizon applies (1 000 for the MuJoCo tasks).
@@ -24,10 +24,9 @@ from torchrl.data import Categorical, Composite
 from torchrl.envs import DoubleToFloat, EnvBase, GymEnv
 from torchrl.envs.gym_like import BaseInfoDictReader
 
+from torchrl_udac.envs.reward_transform import SeededTransformedEnv, StochasticRewardTransform
 from torchrl_udac.envs.stochastic_rewards import (
     RewardRule,
-    SeededTransformedEnv,
-    StochasticRewardTransform,
     resolve_reward_rule,
 )
 
