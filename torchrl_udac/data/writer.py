@@ -179,6 +179,34 @@ def _env_spec(env_id: str | None) -> gym.envs.registration.EnvSpec | None:
     return gym.spec(env_id)
 
 
+def _project_metadata(
+    episodes: Sequence[Episode], metadata: Mapping[str, Any] | None
+) -> dict[str, Any]:
+    """The ``"torchrl_udac"`` metadata of a dataset of ``episodes`` (see
+    :func:`write_minari_dataset`), after checking that the episodes are finite and the
+    metadata JSON-serialisable."""
+    _check_finite(episodes)
+    extra = dict(summarize_episodes(episodes))
+    extra["data_sha256"] = episodes_digest(episodes)
+    extra["build"] = build_environment()
+    extra.update(dict(metadata or {}))
+    try:
+        json.dumps(extra)
+    except TypeError as err:
+        raise ValueError(f"metadata must be JSON-serialisable: {err}") from err
+    return extra
+
+
+def _check_written(built: Path, dataset_id: str, num_transitions: int, num_episodes: int) -> None:
+    """Refuses a dataset that was not written completely (before it replaces anything)."""
+    check = MinariStorage.read(built / "data")
+    if check.total_steps != num_transitions or check.total_episodes != num_episodes:
+        raise RuntimeError(
+            f"Dataset {dataset_id!r} was not written completely ({check.total_steps} of "
+            f"{num_transitions} steps); the previous copy, if any, is kept."
+        )
+
+
 def write_minari_dataset(
     dataset_id: str,
     episodes: Sequence[Episode],
@@ -232,15 +260,7 @@ def write_minari_dataset(
         )
     if len(episodes) == 0:
         raise ValueError(f"No episodes to write for dataset {dataset_id!r}.")
-    _check_finite(episodes)
-    extra = dict(summarize_episodes(episodes))
-    extra["data_sha256"] = episodes_digest(episodes)
-    extra["build"] = build_environment()
-    extra.update(dict(metadata or {}))
-    try:
-        json.dumps(extra)
-    except TypeError as err:
-        raise ValueError(f"metadata must be JSON-serialisable: {err}") from err
+    extra = _project_metadata(episodes, metadata)
 
     root_path.mkdir(parents=True, exist_ok=True)
     staging = Path(tempfile.mkdtemp(prefix=".staging-", dir=root_path))
@@ -262,12 +282,7 @@ def write_minari_dataset(
             )
             dataset.storage.update_metadata({"torchrl_udac": extra})
         built = staging / dataset_id
-        check = MinariStorage.read(built / "data")
-        if check.total_steps != extra["num_transitions"] or check.total_episodes != len(episodes):
-            raise RuntimeError(
-                f"Dataset {dataset_id!r} was not written completely ({check.total_steps} of "
-                f"{extra['num_transitions']} steps); the previous copy, if any, is kept."
-            )
+        _check_written(built, dataset_id, extra["num_transitions"], len(episodes))
         final.parent.mkdir(parents=True, exist_ok=True)
         _ensure_namespaces(dataset_id, staging, root_path)
         # An exchange leaves the old dataset in the staging folder, removed below.
