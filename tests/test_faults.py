@@ -366,7 +366,7 @@ def test_the_cause_is_shown_not_the_closing_of_the_environment(
 def test_a_full_scratch_disk_is_a_clear_error(datasets_root, tmp_path, monkeypatch):
     import shutil
 
-    from torchrl_udac.data import minari
+    from torchrl_udac.data import scratch as minari
 
     scratch = tmp_path / "scratch"
     usage = shutil.disk_usage(tmp_path)
