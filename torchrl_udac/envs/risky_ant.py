@@ -181,6 +181,7 @@ class RiskyAntEnv(MujocoEnv, utils.EzPickle):
         gear: float = GEAR,
         frame_skip: int = FRAME_SKIP,
     ) -> None:
+        arguments = {name: value for name, value in locals().items() if name != "self"}
         if not 0.0 <= risk_probability <= 1.0:
             raise ValueError(f"risk_probability must lie in [0, 1], got {risk_probability}.")
         if frame_skip < 1:
@@ -188,24 +189,7 @@ class RiskyAntEnv(MujocoEnv, utils.EzPickle):
         check_non_negative(
             goal_radius=goal_radius, risk_radius=risk_radius, risk_penalty=risk_penalty
         )
-        utils.EzPickle.__init__(
-            self,
-            goal=goal,
-            goal_radius=goal_radius,
-            goal_bonus=goal_bonus,
-            speed_weight=speed_weight,
-            risk_centre=risk_centre,
-            risk_radius=risk_radius,
-            risk_penalty=risk_penalty,
-            risk_probability=risk_probability,
-            start_low=start_low,
-            start_high=start_high,
-            reset_noise_scale=reset_noise_scale,
-            timestep=timestep,
-            ctrl_limit=ctrl_limit,
-            gear=gear,
-            frame_skip=frame_skip,
-        )
+        utils.EzPickle.__init__(self, **arguments)
         self.goal = np.asarray(goal, dtype=np.float64)
         self.goal_radius = float(goal_radius)
         self.goal_bonus = float(goal_bonus)
