@@ -1,4 +1,4 @@
-"""What a baseline builder returns: the policy, the loss module and its gradient step."""
+"""What every method's builder returns: the policy, the loss module and its gradient step."""
 
 from __future__ import annotations
 
@@ -9,10 +9,9 @@ from typing import Any
 import torch
 from tensordict.nn import TensorDictModuleBase
 from torchrl.objectives import LossModule
+from torchrl.trainers.trainers import OptimizationStepper
 
-from torchrl_udac.baselines.stepper import LossStepper
-
-__all__ = ["OfflineAlgorithm", "as_bounds", "hidden_sizes"]
+__all__ = ["OfflineAlgorithm", "as_bounds", "builder_config", "hidden_sizes"]
 
 
 @dataclass
@@ -23,14 +22,15 @@ class OfflineAlgorithm:
         name: the method's name in tables (e.g. ``"IQL"``).
         policy: the evaluation policy, acting in the environment's action box.
         loss: the TorchRL loss module (networks and target networks; what checkpoints hold).
-        stepper: its gradient step.
+        stepper: its gradient step (a :class:`~torchrl_udac.baselines.LossStepper`, or UDAC's
+            :class:`~torchrl_udac.trainers.UDACStepper`).
         config: the builder's arguments, plain types (to rebuild the method from a checkpoint).
     """
 
     name: str
     policy: TensorDictModuleBase
     loss: LossModule
-    stepper: LossStepper
+    stepper: OptimizationStepper
     config: dict[str, Any] = field(default_factory=dict)
 
     def trainer_kwargs(self) -> dict[str, Any]:
@@ -71,3 +71,21 @@ def hidden_sizes(hidden: int, num_layers: int) -> tuple[int, ...]:
             f"hidden and num_layers must be positive, got hidden={hidden}, num_layers={num_layers}."
         )
     return (int(hidden),) * int(num_layers)
+
+
+#: The arguments of every builder that describe the data, not the method.
+_DATA_ARGUMENTS = ("observation_dim", "action_dim", "action_low", "action_high")
+
+
+def builder_config(arguments: dict[str, Any], **converted: Any) -> dict[str, Any]:
+    """A builder's :attr:`OfflineAlgorithm.config`: its keyword ``arguments`` (its
+    ``locals()`` on entry) less those describing the data, with ``converted`` values replacing
+    their entries.
+
+    Examples:
+        >>> builder_config({"observation_dim": 4, "action_dim": 2, "hidden": 8, "delay": 2.0},
+        ...                delay=2)
+        {'hidden': 8, 'delay': 2}
+    """
+    config = {key: value for key, value in arguments.items() if key not in _DATA_ARGUMENTS}
+    return {**config, **converted}

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import inspect
 from collections.abc import Sequence
+from typing import TYPE_CHECKING, Any
 
 import torch
 
@@ -15,8 +17,12 @@ from torchrl_udac.modules import (
 )
 from torchrl_udac.modules.mlp import make_mlp
 from torchrl_udac.objectives import UDACLoss
+from torchrl_udac.trainers.stepper import UDACStepper
 
-__all__ = ["make_udac"]
+if TYPE_CHECKING:
+    from torchrl_udac.baselines.algorithm import OfflineAlgorithm
+
+__all__ = ["build_udac", "make_udac"]
 
 
 def make_udac(
@@ -34,19 +40,7 @@ def make_udac(
     guidance_scale: float = 0.0,
     guidance_class: int = 1,
     num_classes: int | None = 2,
-    distortion: str = "cvar",
-    distortion_params: dict | None = None,
-    num_tau_samples: int = 8,
-    estimator: str = "sample",
-    num_quantiles: int = 32,
-    num_target_quantiles: int = 32,
-    gamma: float = 0.99,
-    critic_reduction: str = "min",
-    behavior_grad: bool = False,
-    perturbation_penalty: float = 0.0,
-    conservative_weight: float = 0.0,
-    num_conservative_actions: int = 10,
-    num_policy_actions: int = 1,
+    **loss_kwargs: Any,
 ) -> tuple[PerturbationActor, torch.nn.Module, UDACLoss]:
     """Builds UDAC's actor, twin quantile critic and :class:`~torchrl_udac.objectives.UDACLoss`.
 
@@ -80,15 +74,17 @@ def make_udac(
         guidance_class: the wanted class ``y*``. Defaults to 1.
         num_classes: classes of the guidance classifier; ``None`` builds no classifier.
             Defaults to 2.
-        distortion: distortion risk measure of the actor (``"cvar"``, ``"wang"``, ``"cpw"``,
-            ``"pow"``, ``"neutral"``). Defaults to ``"cvar"``.
-        distortion_params: its parameters; defaults to ``{"alpha": 0.1}`` for CVaR.
-        num_tau_samples, estimator, critic_reduction, behavior_grad, perturbation_penalty: see
-            :class:`~torchrl_udac.objectives.DistortedActorLoss`.
-        num_quantiles, num_target_quantiles, gamma, conservative_weight,
-            num_conservative_actions, num_policy_actions: see
-            :class:`~torchrl_udac.objectives.QuantileCriticLoss` (``conservative_weight`` 0, the
-            default, as published).
+        **loss_kwargs: the keyword arguments of :class:`~torchrl_udac.objectives.UDACLoss`,
+            passed through with its defaults: ``distortion`` (``"cvar"``, ``"wang"``,
+            ``"cpw"``, ``"pow"``, ``"neutral"``; ``"cvar"`` by default) and
+            ``distortion_params`` (``None``: the distortion's defaults, e.g. CVaR's
+            ``alpha = 0.1``); ``num_tau_samples``, ``estimator``, ``critic_reduction``,
+            ``behavior_grad``, ``perturbation_penalty`` (see
+            :class:`~torchrl_udac.objectives.DistortedActorLoss`); ``num_quantiles``,
+            ``num_target_quantiles``, ``kappa``, ``gamma``, ``conservative_weight`` (0, as
+            published), ``num_conservative_actions``, ``num_policy_actions``,
+            ``num_conservative_quantiles``, ``conservative_temperature`` (see
+            :class:`~torchrl_udac.objectives.QuantileCriticLoss`).
 
     Returns:
         ``(actor, critic, loss)``.
@@ -97,6 +93,11 @@ def make_udac(
         >>> actor, critic, loss = make_udac(4, 2, -0.1, 0.1, hidden=16, num_steps=3)
         >>> type(loss).__name__, actor.lam, actor.behavior.num_steps
         ('UDACLoss', 0.25, 3)
+        >>> loss.actor_objective.distortion
+        CVaR(alpha=0.1)
+        >>> _, _, loss = make_udac(4, 2, hidden=8, kappa=2.0, conservative_temperature=0.5)
+        >>> loss.critic_loss.kappa, loss.critic_loss.conservative_temperature
+        (2.0, 0.5)
     """
     if observation_dim < 1 or action_dim < 1:
         raise ValueError(
@@ -108,9 +109,47 @@ def make_udac(
             "hidden and critic_hidden must be >= 1 and num_layers >= 2, got "
             f"hidden={hidden}, critic_hidden={critic_hidden}, num_layers={num_layers}."
         )
-    if distortion_params is None and distortion == "cvar":
-        distortion_params = {"alpha": 0.1}
     sizes = (hidden,) * num_layers
+    actor = _make_actor(
+        observation_dim,
+        action_dim,
+        action_low,
+        action_high,
+        sizes,
+        lam=lam,
+        num_steps=num_steps,
+        schedule=schedule,
+        num_classes=num_classes,
+        guidance_scale=guidance_scale,
+        guidance_class=guidance_class,
+    )
+    critic_sizes = sizes if critic_hidden is None else (critic_hidden,) * num_layers
+    critic = make_quantile_critic(
+        observation_dim,
+        action_dim,
+        feature_sizes=critic_sizes[: num_layers - 1],
+        head_sizes=critic_sizes[num_layers - 1 :],
+    )
+    loss = UDACLoss(actor, critic, **loss_kwargs)
+    return actor, critic, loss
+
+
+def _make_actor(
+    observation_dim: int,
+    action_dim: int,
+    action_low: float | Sequence[float] | torch.Tensor,
+    action_high: float | Sequence[float] | torch.Tensor,
+    sizes: tuple[int, ...],
+    *,
+    lam: float,
+    num_steps: int,
+    schedule: str,
+    num_classes: int | None,
+    guidance_scale: float,
+    guidance_class: int,
+) -> PerturbationActor:
+    """UDAC's actor (see :func:`make_udac`): the perturbation network over the diffusion
+    behaviour model and its guidance classifier, built in this order."""
     classifier = (
         None
         if num_classes is None
@@ -130,33 +169,46 @@ def make_udac(
         guidance_scale=guidance_scale,
         guidance_class=guidance_class,
     )
-    actor = PerturbationActor(
+    return PerturbationActor(
         behavior,
         lam=lam,
         perturbation=make_mlp(observation_dim + action_dim, action_dim, sizes),
     )
-    critic_sizes = sizes if critic_hidden is None else (critic_hidden,) * num_layers
-    critic = make_quantile_critic(
-        observation_dim,
-        action_dim,
-        feature_sizes=critic_sizes[: num_layers - 1],
-        head_sizes=critic_sizes[num_layers - 1 :],
-    )
-    loss = UDACLoss(
-        actor,
-        critic,
-        distortion=distortion,
-        distortion_params=distortion_params,
-        num_tau_samples=num_tau_samples,
-        estimator=estimator,
-        critic_reduction=critic_reduction,
-        behavior_grad=behavior_grad,
-        perturbation_penalty=perturbation_penalty,
-        num_quantiles=num_quantiles,
-        num_target_quantiles=num_target_quantiles,
-        gamma=gamma,
-        conservative_weight=conservative_weight,
-        num_conservative_actions=num_conservative_actions,
-        num_policy_actions=num_policy_actions,
-    )
-    return actor, critic, loss
+
+
+#: The keyword arguments of :func:`build_udac` that go to UDAC's gradient step.
+_STEP_ARGUMENTS = frozenset(inspect.signature(UDACStepper).parameters) - {"loss"}
+
+
+def build_udac(
+    observation_dim: int,
+    action_dim: int,
+    action_low: float | Sequence[float] | torch.Tensor = -1.0,
+    action_high: float | Sequence[float] | torch.Tensor = 1.0,
+    **kwargs: Any,
+) -> OfflineAlgorithm:
+    """UDAC as the same kind of bundle as the baselines' builders return: the policy, the loss
+    module, its gradient step and the builder's arguments.
+
+    Each keyword argument goes to the one that takes it, with that one's default: the gradient
+    step, a :class:`~torchrl_udac.trainers.UDACStepper` (``critic_lr``, ``behavior_lr``,
+    ``actor_lr``, ``tau``, ``clip_grad_norm``, ``classifier_pretrain_steps``,
+    ``actor_warmup_steps``, ``check_finite_every``), or the networks and the loss,
+    :func:`make_udac` (every other one).
+
+    Returns:
+        An :class:`~torchrl_udac.baselines.OfflineAlgorithm` named ``"UDAC"``, whose ``config``
+        holds :func:`make_udac`'s arguments (what rebuilds the networks from a checkpoint).
+
+    Examples:
+        >>> algorithm = build_udac(4, 2, -0.1, 0.1, hidden=8, num_steps=2, actor_lr=3e-4)
+        >>> algorithm.name, type(algorithm.stepper).__name__, algorithm.config
+        ('UDAC', 'UDACStepper', {'hidden': 8, 'num_steps': 2})
+        >>> algorithm.policy is algorithm.loss.actor_network
+        True
+    """
+    from torchrl_udac.baselines.algorithm import OfflineAlgorithm
+
+    step = {name: kwargs.pop(name) for name in list(kwargs) if name in _STEP_ARGUMENTS}
+    actor, _, loss = make_udac(observation_dim, action_dim, action_low, action_high, **kwargs)
+    return OfflineAlgorithm("UDAC", actor, loss, UDACStepper(loss, **step), kwargs)
