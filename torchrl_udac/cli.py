@@ -42,7 +42,7 @@ from torchrl_udac.trainers.reload import (
 from torchrl_udac.trainers.run import _make_logger, run_training
 from torchrl_udac.trainers.run_data import _recipe_env
 from torchrl_udac.trainers.threads import torch_threads
-from torchrl_udac.trainers.validation import _CRITIC_REDUCTIONS, _ESTIMATORS
+from torchrl_udac.trainers.validation import _CRITIC_REDUCTIONS, _DATASET_SOURCES, _ESTIMATORS
 
 __all__ = [
     "DEFAULT_STEPS",
@@ -56,7 +56,14 @@ __all__ = [
 ]
 
 # The library's names that this module offered before it only parsed and dispatched.
-_REEXPORTED = (_CRITIC_REDUCTIONS, _ESTIMATORS, _make_logger, _recipe_env, torch_threads)
+_REEXPORTED = (
+    _CRITIC_REDUCTIONS,
+    _DATASET_SOURCES,
+    _ESTIMATORS,
+    _make_logger,
+    _recipe_env,
+    torch_threads,
+)
 
 
 def _add_config_flags(parser: argparse.ArgumentParser) -> None:

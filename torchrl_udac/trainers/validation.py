@@ -10,6 +10,7 @@ from typing import TYPE_CHECKING
 
 import torch
 
+from torchrl_udac.data.shipped import DATASET_SOURCES
 from torchrl_udac.objectives.actor import _CRITIC_REDUCTIONS, _ESTIMATORS
 
 if TYPE_CHECKING:
@@ -19,7 +20,7 @@ __all__ = ["check_names", "check_numbers", "flag_name"]
 
 _LABELS = ("top_return", "no_risk", "none")
 _LOGGERS = ("csv", "tensorboard", "wandb")
-_DATASET_SOURCES = ("shipped", "recipe")  # as resolve_dataset accepts them
+_DATASET_SOURCES = DATASET_SOURCES  # as resolve_dataset accepts them
 
 
 def _flag(name: str) -> str:
