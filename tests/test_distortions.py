@@ -14,10 +14,13 @@ from torchrl_udac.distortions import (
     CVaR,
     Neutral,
     Pow,
+    RiskRange,
     Wang,
     as_distortion,
+    distortion_or_range,
     fixed_quantile_weights,
     make_distortion,
+    make_risk_range,
 )
 
 U = torch.linspace(0.001, 0.999, 199, dtype=torch.float64)
@@ -126,3 +129,85 @@ def test_factory_and_conversion():
 def test_out_of_range_parameters_raise(factory):
     with pytest.raises(ValueError):
         factory()
+
+
+# ------------------------------------------------------------- per-sample levels and ranges
+@pytest.mark.parametrize(
+    "cls, values",
+    [(CVaR, [0.05, 0.3, 1.0]), (Wang, [-1.5, -0.2, 0.4]), (CPW, [0.5, 0.71, 1.2]),
+     (Pow, [-2.0, 0.0, 1.5])],
+)  # fmt: skip
+def test_a_tensor_parameter_gives_each_sample_its_own_distortion(cls, values):
+    levels = torch.tensor(values, dtype=torch.float64).unsqueeze(-1)  # [3, 1]
+    u = U.expand(len(values), -1)  # [3, 199]
+    together = cls(levels)(u)
+    for row, value in enumerate(values):
+        torch.testing.assert_close(together[row], cls(value)(U))
+    taus = torch.tensor([0.02, 0.5, 0.9], dtype=torch.float64)
+    weights = cls(levels).weight(taus.expand(len(values), -1))
+    for row, value in enumerate(values):
+        torch.testing.assert_close(weights[row], cls(value).weight(taus))
+
+
+def test_a_tensor_parameter_is_validated():
+    with pytest.raises(ValueError, match=r"CVaR alpha must lie in \(0, 1\]"):
+        CVaR(torch.tensor([[0.5], [1.5]]))
+    with pytest.raises(ValueError, match="finite"):
+        Wang(torch.tensor([float("nan")]))
+
+
+def test_a_range_is_refused_where_one_level_is_expected():
+    with pytest.raises(TypeError, match="risk-conditioned"):
+        make_distortion("cvar", alpha=(0.05, 1.0))
+
+
+def test_risk_range_draws_cvar_levels_log_uniformly_and_wang_levels_uniformly():
+    torch.manual_seed(0)
+    cvar = make_risk_range("cvar", alpha=(0.05, 1.0))
+    alphas = cvar.sample((200_000,), dtype=torch.float64)
+    assert alphas.min() >= 0.05 and alphas.max() <= 1.0
+    # log-uniform: P(alpha < 0.1) = log(2) / log(20)
+    assert (alphas < 0.1).double().mean().item() == pytest.approx(
+        math.log(2) / math.log(20), abs=0.005
+    )
+    wang = make_risk_range("wang", eta=(-1.5, 0.0))
+    etas = wang.sample((200_000,), dtype=torch.float64)
+    assert (etas < -0.75).double().mean().item() == pytest.approx(0.5, abs=0.005)
+    assert wang.feature(torch.tensor([-1.5, -0.75, 0.0])).tolist() == [-1.0, 0.0, 1.0]
+    assert cvar.feature(torch.tensor([math.sqrt(0.05)])).item() == pytest.approx(0.0, abs=1e-6)
+
+
+def test_risk_range_default_and_check():
+    assert make_risk_range("cvar", alpha=(0.05, 1.0)).default == 0.1
+    assert make_risk_range("cvar", alpha=(0.25, 1.0)).default == 0.25  # moved into the range
+    assert make_risk_range("wang", eta=(-1.5, 0.0)).default == -0.75
+    with pytest.raises(ValueError, match=r"outside the range \[-1.5, 0.0\]"):
+        make_risk_range("wang", eta=(-1.5, 0.0)).check(0.5)
+    levels = make_risk_range("cvar", alpha=(0.05, 1.0)).distortion(0.2)
+    assert isinstance(levels, CVaR) and levels.alpha == 0.2
+
+
+@pytest.mark.parametrize(
+    "name, params, error, message",
+    [
+        ("neutral", {"alpha": (0.1, 1.0)}, ValueError, "no parameter to condition"),
+        ("cvar", {"eta": (0.1, 1.0)}, TypeError, "'alpha' alone"),
+        ("cvar", {"alpha": (0.0, 1.0)}, ValueError, r"alpha must lie in \(0, 1\]"),
+        ("cvar", {"alpha": (0.5, 0.5)}, ValueError, "low < high"),
+        ("cvar", {"alpha": (0.1, 0.5, 1.0)}, ValueError, "two numbers"),
+        ("cpw", {"eta": (0.1, 1.0)}, ValueError, "at least 0.28"),
+        ("nope", {"alpha": (0.1, 1.0)}, ValueError, "Unknown distortion"),
+    ],
+)
+def test_bad_ranges_are_refused(name, params, error, message):
+    with pytest.raises(error, match=message):
+        distortion_or_range(name, params)
+
+
+def test_distortion_or_range():
+    assert isinstance(distortion_or_range("wang", {"eta": -0.5}), Wang)
+    assert distortion_or_range("cvar", {"alpha": [0.05, 1.0]}) == RiskRange(
+        "cvar", "alpha", 0.05, 1.0, "log"
+    )
+    with pytest.raises(TypeError, match="with a distortion name"):
+        distortion_or_range(CVaR(0.1), {"alpha": (0.05, 1.0)})

@@ -88,7 +88,10 @@ class TrainConfig:
         lam: perturbation scale ``lambda``.
         distortion: ``cvar``, ``wang``, ``cpw``, ``pow`` or ``neutral``.
         distortion_params: JSON object of the distortion's parameters (``""``: its default,
-            CVaR alpha 0.1).
+            CVaR alpha 0.1); a range such as ``{"alpha": [0.05, 1.0]}`` trains one
+            risk-conditioned model for every level in it (``udac evaluate --risk-level``
+            chooses the level; the run's own evaluations act at the range's default level,
+            see :class:`~torchrl_udac.distortions.RiskRange`).
         hidden: hidden width of the behaviour, classifier and perturbation networks (three
             hidden layers each), and of the baselines' networks.
         critic_hidden: hidden width of UDAC's quantile critic (three hidden layers).
@@ -425,7 +428,6 @@ def _check_names(config: TrainConfig) -> None:
     """Every name of ``config`` known: method, recipe, reward preset, distortion (built with its
     parameters), label, estimator, critic reduction, logger and device."""
     from torchrl_udac.data import RECIPES
-    from torchrl_udac.distortions import make_distortion
     from torchrl_udac.envs.stochastic_rewards import PRESETS
 
     _ = config.method_key  # raises on an unknown method
@@ -449,11 +451,12 @@ def _check_names(config: TrainConfig) -> None:
             raise ValueError(
                 f"{_flag(name)} must be one of {', '.join(allowed)}, got {getattr(config, name)!r}."
             )
-    params = config.parsed_distortion_params() or {}
-    if config.distortion == "cvar" and not params:
-        params = {"alpha": 0.1}  # make_udac's default
+    from torchrl_udac.trainers import check_udac_distortion
+
     try:
-        make_distortion(config.distortion, **params)
+        check_udac_distortion(
+            config.distortion, config.parsed_distortion_params(), config.estimator
+        )
     except (TypeError, ValueError) as err:
         raise ValueError(f"--distortion {config.distortion!r}: {err}") from None
     try:
@@ -589,6 +592,14 @@ def build_parser() -> argparse.ArgumentParser:
         "it the run's final evaluation repeats exactly)",
     )
     evaluate.add_argument("--guidance-scale", type=optional(float), default=None)
+    evaluate.add_argument(
+        "--risk-level",
+        type=float,
+        default=None,
+        help="the level (e.g. CVaR alpha) a risk-conditioned model acts at, within the range "
+        "it was trained on (default: the range's default level; output in "
+        "<run>/evaluation-risk-<level>)",
+    )
     evaluate.add_argument("--plots", action=argparse.BooleanOptionalAction, default=True)
     evaluate.add_argument(
         "--stochastic",
@@ -1221,6 +1232,10 @@ def _evaluate(args: argparse.Namespace) -> dict[str, Any]:
     path = Path(args.checkpoint)
     actor, _, payload = load_trained(path, device=args.device, guidance_scale=args.guidance_scale)
     extra, config = payload["extra"], payload["config"]
+    if args.risk_level is not None:  # before any episode: a level outside the range is refused
+        from torchrl_udac.modules import at_risk_level
+
+        actor = at_risk_level(actor, args.risk_level)
     result = evaluate_checkpoint(
         payload,
         actor,
@@ -1230,7 +1245,8 @@ def _evaluate(args: argparse.Namespace) -> dict[str, Any]:
         deterministic=not args.stochastic,
         device=args.device,
     )
-    output_dir = Path(args.output_dir) if args.output_dir else path.parent / "evaluation"
+    folder = "evaluation" if args.risk_level is None else f"evaluation-risk-{args.risk_level:g}"
+    output_dir = Path(args.output_dir) if args.output_dir else path.parent / folder
     return _finish(
         result,
         env_id=extra["env_id"],
@@ -1239,7 +1255,12 @@ def _evaluate(args: argparse.Namespace) -> dict[str, Any]:
         history=extra.get("evaluations", []),
         plots=args.plots,
         observation_stats=_observation_stats(extra),
-        extra={"checkpoint": str(path), "step": payload["step"], "seed": config.get("seed")},
+        extra={
+            "checkpoint": str(path),
+            "step": payload["step"],
+            "seed": config.get("seed"),
+            "risk_level": args.risk_level,
+        },
     )
 
 

@@ -40,7 +40,8 @@ Examples:
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 
 import torch
 
@@ -55,10 +56,13 @@ __all__ = [
     "DistortionLike",
     "Neutral",
     "Pow",
+    "RiskRange",
     "Wang",
     "as_distortion",
+    "distortion_or_range",
     "fixed_quantile_weights",
     "make_distortion",
+    "make_risk_range",
 ]
 
 
@@ -74,11 +78,29 @@ def _normal_pdf(x: torch.Tensor) -> torch.Tensor:
     return torch.exp(-0.5 * x * x) / math.sqrt(2.0 * math.pi)
 
 
-def _check_finite(name: str, value: float) -> float:
+def _check_finite(name: str, value: float | torch.Tensor) -> float | torch.Tensor:
+    """A finite parameter: a number, or a tensor of per-sample values (shaped to broadcast
+    against the levels ``u``, e.g. ``[batch, 1]``)."""
+    if isinstance(value, torch.Tensor):
+        if not value.is_floating_point():
+            value = value.float()
+        if not bool(torch.isfinite(value).all()):
+            raise ValueError(f"{name} must hold finite numbers, got {value}.")
+        return value
+    if isinstance(value, (tuple, list)):
+        raise TypeError(
+            f"{name} got the range {tuple(value)}: a range of levels trains a risk-conditioned "
+            "actor; pass it to make_udac, UDACLoss or DistortedActorLoss (distortion_params), "
+            "or build it with make_risk_range."
+        )
     value = float(value)
     if not math.isfinite(value):
         raise ValueError(f"{name} must be a finite number, got {value}.")
     return value
+
+
+def _all(condition: bool | torch.Tensor) -> bool:
+    return bool(condition.all()) if isinstance(condition, torch.Tensor) else bool(condition)
 
 
 class Distortion:
@@ -123,9 +145,12 @@ class Distortion:
         u = self.inverse_map(tau.detach()).clamp(_EPS, 1 - _EPS).requires_grad_(True)
         with torch.enable_grad():
             (grad,) = torch.autograd.grad(self.sample_map(u).sum(), u)
-        with torch.no_grad():
-            ends = self.sample_map(torch.tensor([0.0, 1.0], dtype=tau.dtype, device=tau.device))
-        inside = (tau >= ends[0]) & (tau <= ends[1])
+        with torch.no_grad():  # per element: a tensor parameter gives each sample its ends
+            low, high = (
+                self.sample_map(torch.zeros_like(tau)),
+                self.sample_map(torch.ones_like(tau)),
+            )
+        inside = (tau >= low) & (tau <= high)
         return torch.where(inside, 1.0 / grad.clamp_min(1e-12), torch.zeros_like(grad))
 
     def __repr__(self) -> str:
@@ -155,8 +180,9 @@ class CVaR(Distortion):
     """Conditional value at risk: the mean of the lowest ``alpha`` fraction, ``g(u) = alpha u``.
 
     Args:
-        alpha (float): the fraction of the worst outcomes averaged, in ``(0, 1]``.
-            ``alpha = 1`` is the risk-neutral mean.
+        alpha (float or Tensor): the fraction of the worst outcomes averaged, in ``(0, 1]``.
+            ``alpha = 1`` is the risk-neutral mean. A tensor gives each sample its own level
+            (shaped to broadcast against ``u``, e.g. ``[batch, 1]`` for levels ``[batch, n]``).
 
     Examples:
         >>> import torch
@@ -164,13 +190,16 @@ class CVaR(Distortion):
         tensor([0.2500])
         >>> CVaR(0.25).weight(torch.tensor([0.1, 0.3]))
         tensor([4., 0.])
+        >>> CVaR(torch.tensor([[0.1], [1.0]]))(torch.tensor([[0.5, 1.0], [0.5, 1.0]]))
+        tensor([[0.0500, 0.1000],
+                [0.5000, 1.0000]])
     """
 
     name = "cvar"
 
-    def __init__(self, alpha: float = 0.1) -> None:
+    def __init__(self, alpha: float | torch.Tensor = 0.1) -> None:
         alpha = _check_finite("CVaR alpha", alpha)
-        if not 0.0 < alpha <= 1.0:
+        if not _all((alpha > 0.0) & (alpha <= 1.0)):
             raise ValueError(
                 f"CVaR alpha must lie in (0, 1] (the fraction of worst outcomes averaged), got {alpha}."
             )
@@ -187,7 +216,8 @@ class Wang(Distortion):
     """Wang's transform ``g(u) = Phi(Phi^-1(u) + eta)``; ``eta < 0`` is risk-averse.
 
     Args:
-        eta (float): the shift in standard-normal units (IQN uses ``-0.75``).
+        eta (float or Tensor): the shift in standard-normal units (IQN uses ``-0.75``); a
+            tensor gives each sample its own shift (as :class:`CVaR`'s ``alpha``).
 
     Examples:
         >>> import torch
@@ -197,7 +227,7 @@ class Wang(Distortion):
 
     name = "wang"
 
-    def __init__(self, eta: float = -0.75) -> None:
+    def __init__(self, eta: float | torch.Tensor = -0.75) -> None:
         self.eta = _check_finite("Wang eta", eta)
 
     def sample_map(self, u: torch.Tensor) -> torch.Tensor:
@@ -215,7 +245,8 @@ class CPW(Distortion):
     ``g(u) = u^eta / (u^eta + (1 - u)^eta)^(1 / eta)``.
 
     Args:
-        eta (float): curvature, in ``[0.28, inf)`` where the map is monotone (IQN uses 0.71).
+        eta (float or Tensor): curvature, in ``[0.28, inf)`` where the map is monotone (IQN
+            uses 0.71); a tensor gives each sample its own (as :class:`CVaR`'s ``alpha``).
 
     Examples:
         >>> import torch
@@ -226,9 +257,9 @@ class CPW(Distortion):
     name = "cpw"
     MIN_ETA = 0.28
 
-    def __init__(self, eta: float = 0.71) -> None:
+    def __init__(self, eta: float | torch.Tensor = 0.71) -> None:
         eta = _check_finite("CPW eta", eta)
-        if eta < self.MIN_ETA:
+        if not _all(eta >= self.MIN_ETA):
             raise ValueError(
                 f"CPW eta must be at least {self.MIN_ETA}: below it u -> tau is not monotone and is "
                 f"no valid distortion; got {eta}. The usual value is 0.71."
@@ -246,7 +277,8 @@ class Pow(Distortion):
     ``1 - (1 - u)^(1/(1+|eta|))`` (risk-averse).
 
     Args:
-        eta (float): the power's parameter (``-2`` is the usual risk-averse choice).
+        eta (float or Tensor): the power's parameter (``-2`` is the usual risk-averse
+            choice); a tensor gives each sample its own (as :class:`CVaR`'s ``alpha``).
 
     Examples:
         >>> import torch
@@ -256,22 +288,24 @@ class Pow(Distortion):
 
     name = "pow"
 
-    def __init__(self, eta: float = -2.0) -> None:
+    def __init__(self, eta: float | torch.Tensor = -2.0) -> None:
         self.eta = _check_finite("Pow eta", eta)
 
     def sample_map(self, u: torch.Tensor) -> torch.Tensor:
-        exponent = 1.0 / (1.0 + abs(self.eta))
         u = u.clamp(0.0, 1.0)
-        if self.eta >= 0:
-            return u.pow(exponent)
-        return 1.0 - (1.0 - u).pow(exponent)
+        if not isinstance(self.eta, torch.Tensor):
+            exponent = 1.0 / (1.0 + abs(self.eta))
+            return u.pow(exponent) if self.eta >= 0 else 1.0 - (1.0 - u).pow(exponent)
+        exponent = 1.0 / (1.0 + self.eta.abs())
+        return torch.where(self.eta >= 0, u.pow(exponent), 1.0 - (1.0 - u).pow(exponent))
 
     def weight(self, tau: torch.Tensor) -> torch.Tensor:
-        k = 1.0 + abs(self.eta)
         tau = tau.clamp(0.0, 1.0)
-        if self.eta >= 0:
-            return k * tau.pow(k - 1.0)
-        return k * (1.0 - tau).pow(k - 1.0)
+        if not isinstance(self.eta, torch.Tensor):
+            k = 1.0 + abs(self.eta)
+            return k * (tau if self.eta >= 0 else 1.0 - tau).pow(k - 1.0)
+        k = 1.0 + self.eta.abs()
+        return k * torch.where(self.eta >= 0, tau, 1.0 - tau).pow(k - 1.0)
 
 
 class CallableDistortion(Distortion):
@@ -345,6 +379,180 @@ def as_distortion(spec: DistortionLike, **params: float) -> Distortion:
     raise TypeError(
         f"Expected a distortion name, a Distortion or a callable u -> tau, got {type(spec).__name__}."
     )
+
+
+#: The parameter of each distortion that a risk-conditioned actor can take as an input, and how
+#: training draws it from its range: CVaR's ``alpha`` log-uniformly (the distorted value
+#: changes as ``1 / alpha``: from ``[0.05, 1]`` a uniform draw would put 5 % of the samples
+#: below 0.1 and a log-uniform one 23 %, as much as on each other factor of 2), the shifts and
+#: curvatures of the others uniformly.
+RANGED_PARAMETERS: dict[str, tuple[str, str]] = {
+    "cvar": ("alpha", "log"),
+    "wang": ("eta", "linear"),
+    "cpw": ("eta", "linear"),
+    "pow": ("eta", "linear"),
+}
+
+
+@dataclass(frozen=True)
+class RiskRange:
+    """A range of one distortion's parameter: the risk levels of a risk-conditioned actor.
+
+    Training draws each sample's level from ``[low, high]`` (:meth:`sample`, log-uniformly for
+    CVaR's ``alpha``, uniformly otherwise, see :data:`RANGED_PARAMETERS`); the actor sees the
+    level through :meth:`feature`, its position in the range mapped to ``[-1, 1]``; the loss
+    reads the critic at :meth:`distortion`'s levels, one distortion per sample. Built from a
+    name and a range by :func:`make_risk_range`, as :func:`make_distortion` builds one level.
+
+    Attributes:
+        name (str): the distortion (``"cvar"``, ``"wang"``, ``"cpw"`` or ``"pow"``).
+        param (str): its parameter (``"alpha"`` or ``"eta"``).
+        low (float): the range's lower end.
+        high (float): its upper end (``> low``).
+        scale (str): ``"log"`` or ``"linear"``: how levels are drawn and fed to the actor.
+
+    Examples:
+        >>> import torch
+        >>> levels = make_risk_range("cvar", alpha=(0.05, 1.0))
+        >>> levels
+        RiskRange(name='cvar', param='alpha', low=0.05, high=1.0, scale='log')
+        >>> levels.feature(torch.tensor([0.05, 1.0]))
+        tensor([-1.,  1.])
+        >>> levels.distortion(torch.tensor([[0.1], [1.0]]))(torch.tensor([[1.0], [1.0]]))
+        tensor([[0.1000],
+                [1.0000]])
+        >>> levels.default
+        0.1
+    """
+
+    name: str
+    param: str
+    low: float
+    high: float
+    scale: str
+
+    def _coordinate(self, value: torch.Tensor | float) -> torch.Tensor | float:
+        if self.scale == "log":
+            return torch.log(value) if isinstance(value, torch.Tensor) else math.log(value)
+        return value
+
+    def feature(self, level: torch.Tensor) -> torch.Tensor:
+        """The actor's input for ``level``: its position in the range, in ``[-1, 1]`` (on the
+        log scale for a log-scaled range)."""
+        low, high = self._coordinate(self.low), self._coordinate(self.high)
+        return 2.0 * (self._coordinate(level) - low) / (high - low) - 1.0
+
+    def sample(
+        self,
+        shape: Sequence[int],
+        *,
+        device: torch.device | str | None = None,
+        dtype: torch.dtype | None = None,
+        generator: torch.Generator | None = None,
+    ) -> torch.Tensor:
+        """``shape`` levels drawn from the range (log-uniformly or uniformly, per ``scale``)."""
+        u = torch.rand(*shape, device=device, dtype=dtype, generator=generator)
+        low, high = self._coordinate(self.low), self._coordinate(self.high)
+        value = low + (high - low) * u
+        value = value.exp() if self.scale == "log" else value
+        return value.clamp(self.low, self.high)  # the exp's last bit may step outside
+
+    def check(self, level: float) -> float:
+        """``level`` as a float, or a clear error when it lies outside the range."""
+        level = float(level)
+        if not self.low <= level <= self.high:
+            raise ValueError(
+                f"Risk level {self.param}={level} lies outside the range [{self.low}, "
+                f"{self.high}] this {self.name} actor was trained on; choose a level in it."
+            )
+        return level
+
+    @property
+    def default(self) -> float:
+        """The level a risk-conditioned actor acts at when none is fixed: the distortion's own
+        default (CVaR 0.1, Wang -0.75, CPW 0.71, Pow -2), moved into the range if outside."""
+        usual = _REGISTRY[self.name]().__dict__[self.param]
+        return min(max(usual, self.low), self.high)
+
+    def distortion(self, level: float | torch.Tensor) -> Distortion:
+        """The distortion at ``level``: a number (checked against the range) or a tensor of
+        per-sample levels drawn by :meth:`sample` (valid by construction and not checked
+        again, which would synchronise an accelerator at every step)."""
+        cls = _REGISTRY[self.name]
+        if not isinstance(level, torch.Tensor):
+            return cls(**{self.param: self.check(level)})
+        distortion = cls.__new__(cls)
+        setattr(distortion, self.param, level)
+        return distortion
+
+
+def _range_ends(value) -> tuple[float, float] | None:
+    if isinstance(value, (tuple, list)):
+        if len(value) != 2:
+            raise ValueError(
+                f"A range of risk levels is (low, high), two numbers; got {tuple(value)}."
+            )
+        return float(value[0]), float(value[1])
+    return None
+
+
+def make_risk_range(name: str, **params) -> RiskRange:
+    """Builds a :class:`RiskRange` from a distortion's name and one parameter's ``(low, high)``.
+
+    Both ends must be valid parameters of the distortion, and ``low < high``.
+
+    Examples:
+        >>> make_risk_range("wang", eta=(-1.5, 0.0))
+        RiskRange(name='wang', param='eta', low=-1.5, high=0.0, scale='linear')
+    """
+    key = name.lower().replace("-", "").replace("_", "")
+    if key not in _REGISTRY:
+        raise ValueError(f"Unknown distortion {name!r}; choose one of {sorted(_REGISTRY)}.")
+    if key not in RANGED_PARAMETERS:
+        raise ValueError(
+            f"Distortion {name!r} has no parameter to condition the actor on; a range applies "
+            f"to {sorted(RANGED_PARAMETERS)}."
+        )
+    param, scale = RANGED_PARAMETERS[key]
+    if set(params) != {param}:
+        raise TypeError(
+            f"A range of {name!r} levels is given for its parameter {param!r} alone, as "
+            f"{{{param!r}: (low, high)}}; got {params}."
+        )
+    ends = _range_ends(params[param])
+    if ends is None:
+        raise TypeError(f"{name} {param} must be a range (low, high), got {params[param]!r}.")
+    low, high = ends
+    for end in ends:
+        _REGISTRY[key](**{param: end})  # each end a valid parameter, or its own clear error
+    if not low < high:
+        raise ValueError(
+            f"The range of {name} {param} must have low < high, got ({low}, {high}); for one "
+            "level pass a number."
+        )
+    return RiskRange(key, param, low, high, scale)
+
+
+def distortion_or_range(spec: DistortionLike, params: dict | None = None) -> Distortion | RiskRange:
+    """What a loss's ``distortion`` and ``distortion_params`` arguments describe: a
+    :class:`RiskRange` when a parameter is a range ``(low, high)`` (a risk-conditioned actor),
+    else the distortion (:func:`as_distortion`).
+
+    Examples:
+        >>> distortion_or_range("cvar", {"alpha": 0.1})
+        CVaR(alpha=0.1)
+        >>> distortion_or_range("cvar", {"alpha": [0.05, 1.0]}).scale
+        'log'
+    """
+    params = dict(params or {})
+    if any(isinstance(value, (tuple, list)) for value in params.values()):
+        if not isinstance(spec, str):
+            raise TypeError(
+                "A range of risk levels is given with a distortion name, e.g. "
+                "distortion='cvar', distortion_params={'alpha': (0.05, 1.0)}."
+            )
+        return make_risk_range(spec, **params)
+    return as_distortion(spec, **params)
 
 
 def fixed_quantile_weights(

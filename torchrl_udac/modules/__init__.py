@@ -2,7 +2,7 @@
 the perturbation actor."""
 
 from torchrl_udac.modules.activations import Mish, mish
-from torchrl_udac.modules.actor import PerturbationActor
+from torchrl_udac.modules.actor import FixedRiskPolicy, PerturbationActor, at_risk_level
 from torchrl_udac.modules.classifier import GuidanceClassifier
 from torchrl_udac.modules.critic import QuantileCritic, make_quantile_critic
 from torchrl_udac.modules.diffusion import DiffusionBehaviorModel, NoisePredictor
@@ -20,12 +20,14 @@ __all__ = [
     "DiffusionBehaviorModel",
     "DiffusionSchedule",
     "EnsembleLinear",
+    "FixedRiskPolicy",
     "GuidanceClassifier",
     "Mish",
     "NoisePredictor",
     "PerturbationActor",
     "QuantileCritic",
     "SinusoidalStepEmbedding",
+    "at_risk_level",
     "cosine_beta_schedule",
     "linear_beta_schedule",
     "make_beta_schedule",

@@ -11,7 +11,12 @@ from tensordict.utils import NestedKey
 from torchrl.objectives.common import LossModule
 from torchrl.objectives.utils import ValueEstimators, _cache_values
 
-from torchrl_udac.distortions import DistortionLike, as_distortion, fixed_quantile_weights
+from torchrl_udac.distortions import (
+    DistortionLike,
+    RiskRange,
+    distortion_or_range,
+    fixed_quantile_weights,
+)
 from torchrl_udac.modules.actor import PerturbationActor
 from torchrl_udac.objectives._common import (
     CarriesItsNetworks,
@@ -25,6 +30,28 @@ __all__ = ["DistortedActorLoss"]
 
 _ESTIMATORS = ("sample", "weights")
 _CRITIC_REDUCTIONS = ("min", "first")
+
+
+def check_risk_range_estimator(risk_range: RiskRange, estimator: str) -> None:
+    """Refuses the fixed-quantile estimator for a range of risk levels."""
+    if estimator == "weights":
+        raise ValueError(
+            "estimator='weights' uses one level's fixed quantile weights and cannot train a "
+            f"range of levels ({risk_range.param} in [{risk_range.low}, {risk_range.high}]); "
+            "use estimator='sample', or one level."
+        )
+
+
+def check_risk_ranges(risk_range: RiskRange, actor: PerturbationActor, estimator: str) -> None:
+    """Refuses a loss's range of risk levels that its actor or estimator cannot train."""
+    check_risk_range_estimator(risk_range, estimator)
+    if actor.risk_range != risk_range:
+        raise ValueError(
+            f"The loss trains the risk levels {risk_range}, but the actor was built with "
+            f"risk_range={actor.risk_range}; build the actor with "
+            f"PerturbationActor(..., risk_range=make_risk_range({risk_range.name!r}, "
+            f"{risk_range.param}=({risk_range.low}, {risk_range.high}))), as make_udac does."
+        )
 
 
 class DistortedActorLoss(CarriesItsNetworks, TorchRLConventions, LossModule):
@@ -48,6 +75,19 @@ class DistortedActorLoss(CarriesItsNetworks, TorchRLConventions, LossModule):
     other way can no longer turn the perturbation back; the penalty keeps ``xi`` where the
     ``tanh`` still has a slope.
 
+    **Risk-conditioned actor.** When a parameter of ``distortion_params`` is a range ``(low,
+    high)``, e.g. ``distortion="cvar", distortion_params={"alpha": (0.05, 1.0)}``, the loss
+    trains one policy for every level of the range: each state draws its own level from the
+    range (CVaR's ``alpha`` log-uniformly, Wang's ``eta`` uniformly, see
+    :data:`~torchrl_udac.distortions.RANGED_PARAMETERS`), the perturbation network sees it and
+    the critic is read at that state's own distorted levels ``tau = g_level(u)``. The actor must
+    have been built with the same range (``PerturbationActor(..., risk_range=...)``;
+    :func:`~torchrl_udac.trainers.make_udac` does it). ``[0.05, 1]`` is a sensible CVaR range:
+    it spans the paper's 0.1 and the risk-neutral mean, and below 0.05 only a few percent of
+    the return distribution's samples inform the value. ``[-1.5, 0]`` is one for Wang (IQN's
+    -0.75 in the middle, risk-neutral at 0). The fixed-quantile estimator
+    (``estimator="weights"``) is refused with a range: its weights belong to one level.
+
     Args:
         actor_network (PerturbationActor): the policy.
         qvalue_network (TensorDictModule): the quantile critic (``[..., num_critics, n_tau]``).
@@ -57,7 +97,8 @@ class DistortedActorLoss(CarriesItsNetworks, TorchRLConventions, LossModule):
             :class:`~torchrl_udac.distortions.Distortion` or any callable ``u -> tau``.
             Defaults to ``"cvar"`` (with ``alpha = 0.1``).
         distortion_params (dict, optional): parameters of a named distortion, e.g.
-            ``{"alpha": 0.1}`` or ``{"eta": -0.75}``.
+            ``{"alpha": 0.1}`` or ``{"eta": -0.75}``; a range ``{"alpha": (0.05, 1.0)}``
+            trains a risk-conditioned actor (above).
         num_tau_samples (int): quantile levels per state. Defaults to 8.
         estimator (str): ``"sample"`` (default) or ``"weights"``.
         critic_reduction (str): ``"min"`` over critics (default) or ``"first"``.
@@ -85,6 +126,16 @@ class DistortedActorLoss(CarriesItsNetworks, TorchRLConventions, LossModule):
         >>> out = loss(TensorDict({"observation": torch.randn(6, 3)}, batch_size=[6]))
         >>> sorted(out.keys())
         ['distorted_value', 'loss_actor', 'perturbation_preactivation', 'perturbation_size']
+
+        One actor for every CVaR level in ``[0.05, 1]``:
+
+        >>> from torchrl_udac.distortions import make_risk_range
+        >>> levels = make_risk_range("cvar", alpha=(0.05, 1.0))
+        >>> actor = PerturbationActor(behavior, risk_range=levels)
+        >>> loss = DistortedActorLoss(
+        ...     actor, critic, distortion="cvar", distortion_params={"alpha": (0.05, 1.0)})
+        >>> loss(TensorDict({"observation": torch.randn(6, 3)}, batch_size=[6]))["loss_actor"].shape
+        torch.Size([])
     """
 
     @dataclass
@@ -146,7 +197,21 @@ class DistortedActorLoss(CarriesItsNetworks, TorchRLConventions, LossModule):
             )
         if num_tau_samples < 1:
             raise ValueError(f"num_tau_samples must be at least 1, got {num_tau_samples}.")
-        self.distortion = as_distortion(distortion, **(distortion_params or {}))
+        described = distortion_or_range(distortion, distortion_params)
+        #: The risk levels of a risk-conditioned actor (``None`` for one level).
+        self.risk_range: RiskRange | None = None
+        #: The distortion at the one level (``None`` for a risk-conditioned actor).
+        self.distortion = described
+        if isinstance(described, RiskRange):
+            check_risk_ranges(described, actor_network, estimator)
+            self.risk_range, self.distortion = described, None
+        elif actor_network.risk_range is not None:
+            raise ValueError(
+                f"The actor is risk-conditioned ({actor_network.risk_range}) but the loss was "
+                f"given one level ({described!r}); pass the same range, e.g. "
+                f"distortion_params={{{actor_network.risk_range.param!r}: "
+                f"({actor_network.risk_range.low}, {actor_network.risk_range.high})}}."
+            )
         self.num_tau_samples = int(num_tau_samples)
         self.estimator = estimator
         self.critic_reduction = critic_reduction
@@ -178,12 +243,23 @@ class DistortedActorLoss(CarriesItsNetworks, TorchRLConventions, LossModule):
     def _detached_qvalue_params(self):
         return self.qvalue_network_params.detach()
 
-    def quantile_levels(self, batch: torch.Size, device=None, dtype=None) -> torch.Tensor:
-        """The levels ``[..., n]`` at which the critic is read for the distorted expectation."""
+    def quantile_levels(
+        self,
+        batch: torch.Size,
+        device=None,
+        dtype=None,
+        risk_level: torch.Tensor | None = None,
+    ) -> torch.Tensor:
+        """The levels ``[..., n]`` at which the critic is read for the distorted expectation
+        (for a risk-conditioned actor, each sample's at its own ``risk_level`` ``[..., 1]``)."""
         if self.estimator == "weights":
             return self._grid_taus.expand(*batch, self.num_tau_samples)
         u = torch.rand(*batch, self.num_tau_samples, device=device, dtype=dtype)
-        return self.distortion(u).clamp(0.0, 1.0)
+        if self.risk_range is None:
+            return self.distortion(u).clamp(0.0, 1.0)
+        if risk_level is None:
+            raise ValueError("A risk-conditioned loss reads the critic at each sample's level.")
+        return self.risk_range.distortion(risk_level)(u).clamp(0.0, 1.0)
 
     def distorted_value(self, quantiles: torch.Tensor) -> torch.Tensor:
         """``D(Z)`` from quantiles ``[..., n]`` read at :meth:`quantile_levels`."""
@@ -205,21 +281,33 @@ class DistortedActorLoss(CarriesItsNetworks, TorchRLConventions, LossModule):
             return quantiles.min(dim=-2).values
         return quantiles[..., 0, :]
 
-    def distorted_objective(self, observation: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+    def distorted_objective(
+        self,
+        observation: torch.Tensor,
+        action: torch.Tensor,
+        risk_level: torch.Tensor | None = None,
+    ) -> torch.Tensor:
         """``D(Z(s, a))`` ``[...]`` as the actor maximises it: :meth:`critic_quantiles` at
-        :meth:`quantile_levels`, then :meth:`distorted_value`. Gradients flow into ``action`` and
-        not into the critic's parameters."""
+        :meth:`quantile_levels` (at each sample's ``risk_level`` for a risk-conditioned actor),
+        then :meth:`distorted_value`. Gradients flow into ``action`` and not into the critic's
+        parameters."""
         tau = self.quantile_levels(
-            observation.shape[:-1], device=observation.device, dtype=observation.dtype
+            observation.shape[:-1],
+            device=observation.device,
+            dtype=observation.dtype,
+            risk_level=risk_level,
         )
         return self.distorted_value(self.critic_quantiles(observation, action, tau))
 
     def actor_loss(self, tensordict: TensorDictBase) -> tuple[torch.Tensor, dict]:
         obs = get_key(tensordict, self.tensor_keys.observation)
         beta = self.actor_network.sample_behavior(obs, grad=self.behavior_grad)
-        xi = self.actor_network.preactivation(obs, beta)
+        level = self.actor_network.sample_risk_levels(
+            obs.shape[:-1], device=obs.device, dtype=obs.dtype
+        )
+        xi = self.actor_network.preactivation(obs, beta, level)
         action = self.actor_network.shift(beta, torch.tanh(xi))
-        value = self.distorted_objective(obs, action)
+        value = self.distorted_objective(obs, action, level)
         loss = -value
         if self.perturbation_penalty:
             loss = loss + self.perturbation_penalty * xi.pow(2).mean(-1)

@@ -39,6 +39,14 @@ class QuantileCriticLoss(CarriesItsNetworks, TorchRLConventions, TD0QuantileTarg
     :func:`~torchrl_udac.objectives.quantile_huber_loss` of its quantiles ``Z_k(s, a; tau_i)``
     against them. ``loss_qvalue`` is the sum over critics.
 
+    With a risk-conditioned actor (a ``risk_range``) the target action of each sample is the
+    target policy's at a level drawn from the range for that sample, and so are the
+    conservative term's policy actions. The critic itself takes no level: it learns the return
+    distribution of the policy that draws a fresh level from the range at every step: each
+    level's own where transitions terminate (one-step problems), elsewhere an approximation
+    whose error grows with how far the levels' policies differ (at most ``lambda a_max`` per
+    action), which keeps the critic and its cost as they are.
+
     With ``conservative_weight > 0`` (not in the paper, off by default) the critics are also made
     conservative as in CODAC (Ma et al., 2021, https://arxiv.org/abs/2107.06106): each pays
     ``conservative_weight`` times :func:`~torchrl_udac.objectives.conservative_gap`,
@@ -260,9 +268,12 @@ class QuantileCriticLoss(CarriesItsNetworks, TorchRLConventions, TD0QuantileTarg
         batch = next_obs.shape[:-1]
         with torch.no_grad():
             beta = self.actor_network.sample_behavior(next_obs)
+            level = self.actor_network.sample_risk_levels(
+                batch, device=next_obs.device, dtype=next_obs.dtype
+            )
             # ``.data``: swapping the target buffers themselves in would make them Parameters
             with self.target_actor_network_params.data.to_module(self.actor_network):
-                next_action = self.actor_network.perturb(next_obs, beta)
+                next_action = self.actor_network.perturb(next_obs, beta, level)
             tau = torch.rand(
                 *batch, self.num_target_quantiles, device=next_obs.device, dtype=next_obs.dtype
             )
@@ -297,7 +308,10 @@ class QuantileCriticLoss(CarriesItsNetworks, TorchRLConventions, TD0QuantileTarg
             if not self.num_policy_actions:
                 return uniform
             obs = observation.expand(self.num_policy_actions, *observation.shape)
-            policy = self.actor_network.perturb(obs, self.actor_network.sample_behavior(obs))
+            level = self.actor_network.sample_risk_levels(
+                obs.shape[:-1], device=obs.device, dtype=obs.dtype
+            )
+            policy = self.actor_network.perturb(obs, self.actor_network.sample_behavior(obs), level)
         return torch.cat([uniform, policy], dim=0)
 
     def conservative_loss(

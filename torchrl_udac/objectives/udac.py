@@ -46,7 +46,10 @@ class UDACLoss(TorchRLConventions, LossModule):
     Keyword Args:
         classifier (GuidanceClassifier, optional): defaults to the behaviour model's classifier.
         distortion, distortion_params, num_tau_samples, estimator, critic_reduction,
-        behavior_grad: see :class:`DistortedActorLoss`.
+        behavior_grad: see :class:`DistortedActorLoss`. A range of levels
+        (``distortion_params={"alpha": (0.05, 1.0)}``) trains a risk-conditioned actor (built
+        with the same ``risk_range``): the actor loss reads the critic at each sample's own
+        level and the critic's targets follow the policy at levels drawn from the range.
         num_quantiles, num_target_quantiles, kappa, gamma, conservative_weight,
         num_conservative_actions, num_policy_actions, num_conservative_quantiles,
         conservative_temperature: see :class:`QuantileCriticLoss`

@@ -1,7 +1,7 @@
 """Offline training of UDAC: network assembly, the gradient step, TorchRL's ``Trainer`` loop
 over a fixed dataset, and resumable checkpoints."""
 
-from torchrl_udac.trainers.builder import make_udac
+from torchrl_udac.trainers.builder import check_udac_distortion, make_udac
 from torchrl_udac.trainers.checkpoint import (
     CheckpointError,
     atomic_torch_save,
@@ -23,6 +23,7 @@ __all__ = [
     "UDACStepper",
     "atomic_torch_save",
     "check_finite",
+    "check_udac_distortion",
     "check_state_dict_matches",
     "clip_gradients",
     "get_rng_state",

@@ -6,6 +6,7 @@ from collections.abc import Sequence
 
 import torch
 
+from torchrl_udac.distortions import Distortion, RiskRange, distortion_or_range
 from torchrl_udac.modules import (
     DiffusionBehaviorModel,
     GuidanceClassifier,
@@ -15,8 +16,33 @@ from torchrl_udac.modules import (
 )
 from torchrl_udac.modules.mlp import make_mlp
 from torchrl_udac.objectives import UDACLoss
+from torchrl_udac.objectives.actor import check_risk_range_estimator
 
-__all__ = ["make_udac"]
+__all__ = ["check_udac_distortion", "make_udac"]
+
+
+def check_udac_distortion(
+    distortion: str, distortion_params: dict | None, estimator: str = "sample"
+) -> Distortion | RiskRange:
+    """The distortion :func:`make_udac` builds from these arguments (CVaR's ``alpha`` 0.1 when
+    no parameters are given), or the :class:`~torchrl_udac.distortions.RiskRange` of a
+    risk-conditioned actor when a parameter is a range; a clear error for anything it cannot
+    build, before any network is.
+
+    Examples:
+        >>> check_udac_distortion("cvar", None)
+        CVaR(alpha=0.1)
+        >>> check_udac_distortion("cvar", {"alpha": [0.05, 1.0]}, "weights")
+        Traceback (most recent call last):
+            ...
+        ValueError: estimator='weights' uses one level's fixed quantile weights and cannot train a range of levels (alpha in [0.05, 1.0]); use estimator='sample', or one level.
+    """
+    if distortion_params is None and distortion == "cvar":
+        distortion_params = {"alpha": 0.1}
+    described = distortion_or_range(distortion, distortion_params)
+    if isinstance(described, RiskRange):
+        check_risk_range_estimator(described, estimator)
+    return described
 
 
 def make_udac(
@@ -82,7 +108,10 @@ def make_udac(
             Defaults to 2.
         distortion: distortion risk measure of the actor (``"cvar"``, ``"wang"``, ``"cpw"``,
             ``"pow"``, ``"neutral"``). Defaults to ``"cvar"``.
-        distortion_params: its parameters; defaults to ``{"alpha": 0.1}`` for CVaR.
+        distortion_params: its parameters; defaults to ``{"alpha": 0.1}`` for CVaR. A range
+            ``(low, high)`` instead of a number, e.g. ``{"alpha": (0.05, 1.0)}``, builds a
+            risk-conditioned actor (``actor.at_level(0.1)`` then gives the policy at one level
+            of the range; see :class:`~torchrl_udac.objectives.DistortedActorLoss`).
         num_tau_samples, estimator, critic_reduction, behavior_grad, perturbation_penalty: see
             :class:`~torchrl_udac.objectives.DistortedActorLoss`.
         num_quantiles, num_target_quantiles, gamma, conservative_weight,
@@ -97,6 +126,10 @@ def make_udac(
         >>> actor, critic, loss = make_udac(4, 2, -0.1, 0.1, hidden=16, num_steps=3)
         >>> type(loss).__name__, actor.lam, actor.behavior.num_steps
         ('UDACLoss', 0.25, 3)
+        >>> actor, critic, loss = make_udac(
+        ...     4, 2, hidden=16, num_steps=3, distortion_params={"alpha": (0.05, 1.0)})
+        >>> actor.risk_range.low, actor.risk_range.high, actor.at_level(0.5).level
+        (0.05, 1.0, 0.5)
     """
     if observation_dim < 1 or action_dim < 1:
         raise ValueError(
@@ -110,6 +143,8 @@ def make_udac(
         )
     if distortion_params is None and distortion == "cvar":
         distortion_params = {"alpha": 0.1}
+    described = check_udac_distortion(distortion, distortion_params, estimator)
+    risk_range = described if isinstance(described, RiskRange) else None
     sizes = (hidden,) * num_layers
     classifier = (
         None
@@ -133,7 +168,10 @@ def make_udac(
     actor = PerturbationActor(
         behavior,
         lam=lam,
-        perturbation=make_mlp(observation_dim + action_dim, action_dim, sizes),
+        perturbation=make_mlp(
+            observation_dim + action_dim + (risk_range is not None), action_dim, sizes
+        ),
+        risk_range=risk_range,
     )
     critic_sizes = sizes if critic_hidden is None else (critic_hidden,) * num_layers
     critic = make_quantile_critic(
