@@ -376,6 +376,9 @@ def test_actor_warmup_delays_the_actor_updates(datasets_root, tmp_path):
         (["--distortion-params", "[0.1]"], "--distortion-params must be a JSON object"),
         (["--distortion-params", "{alpha: 0.1}"], "--distortion-params must be a JSON object"),
         (["--threads", "-1"], "--threads must be positive"),
+        (["--distortion-params", '{"alpha": [0.05, 1.0]}', "--estimator", "weights"],
+         "cannot train a range of levels"),
+        (["--distortion-params", '{"alpha": [0.5, 0.2]}'], "must have low < high"),
     ],
 )  # fmt: skip
 def test_bad_flags_are_refused_before_the_dataset_or_the_run_folder(tmp_path, flags, message):
@@ -429,3 +432,34 @@ def test_evaluate_defaults_to_the_run_episodes(datasets_root, tmp_path):
     evaluation = json.loads((run / "evaluation" / "results.json").read_text())
     recorded = json.loads((run / "results.json").read_text())["returns"]
     assert evaluation["returns"] == pytest.approx(recorded)  # its 2 episodes from its seed 3
+
+
+def test_one_risk_conditioned_run_is_evaluated_at_any_level_of_its_range(
+    datasets_root, tmp_path, monkeypatch
+):
+    from torchrl_udac.distortions import make_risk_range
+
+    run = tmp_path / "run"
+    argv = ["train", *TINY, "--datasets-root", datasets_root, "--output-dir", str(run)]
+    assert main([*argv, "--distortion-params", '{"alpha": [0.05, 1.0]}', "--no-plots"]) == 0
+    policy, loss, _ = load_trained(run / "checkpoint.pt")
+    assert policy.risk_range == make_risk_range("cvar", alpha=(0.05, 1.0))
+    assert loss.actor_objective.risk_range == policy.risk_range
+    base = ["evaluate", "--checkpoint", str(run / "checkpoint.pt"), "--episodes", "2", "--no-plots"]
+    returns = {}
+    for level in ("0.05", "1"):
+        assert main([*base, "--risk-level", level]) == 0
+        result = json.loads((run / f"evaluation-risk-{level}" / "results.json").read_text())
+        assert result["risk_level"] == float(level)
+        returns[level] = result["returns"]
+    assert returns["0.05"] != pytest.approx(returns["1"])  # the level reaches the actions
+
+    import torchrl_udac.evaluation as evaluation
+
+    def no_episodes(*args, **kwargs):
+        raise AssertionError("no episode may run at a level outside the range")
+
+    monkeypatch.setattr(evaluation, "evaluate_policy", no_episodes)
+    with pytest.raises(ValueError, match=r"alpha=0.01 lies outside the range \[0.05, 1.0\]"):
+        main([*base, "--risk-level", "0.01"])
+    assert not (run / "evaluation-risk-0.01").exists()
