@@ -217,13 +217,12 @@ class PerturbationActor(TensorDictModuleBase):
         )
         levels = None
         if self.risk_range is not None:
-            if level is None:
-                levels = tensordict.get(self.risk_level_key, None)
-                level = self.risk_range.default if levels is None else None
-            if levels is None:
+            given = None if level is not None else tensordict.get(self.risk_level_key, None)
+            if given is None:
+                level = self.risk_range.default if level is None else level
                 levels = torch.full_like(observation[..., :1], level)
-            else:
-                levels = levels.to(observation.dtype).reshape(*observation.shape[:-1], 1)
+            else:  # not checked against the range here: that would synchronise a device
+                levels = given.to(observation.dtype).reshape(*observation.shape[:-1], 1)
         tensordict.set(self.out_keys[0], self.perturb(observation, beta, levels))
         tensordict.set(self.out_keys[1], beta)
         return tensordict
