@@ -30,6 +30,7 @@ from typing import Any
 import mujoco
 import numpy as np
 from gymnasium import utils
+from gymnasium.envs.mujoco.ant_v5 import AntEnv
 from gymnasium.envs.mujoco.mujoco_env import MujocoEnv, expand_model_path
 from gymnasium.spaces import Box
 
@@ -53,6 +54,11 @@ RESET_NOISE_SCALE = 0.1
 CONTACT_FORCE_RANGE = (-1.0, 1.0)
 HORIZON = 200
 OBSERVATION_DIM = 113
+#: The render modes of Gymnasium's own Ant. ``MujocoEnv.__init__`` of Gymnasium 1.0 and 1.1
+#: asserts that an environment's metadata lists exactly its renderer's modes (1.1 adds
+#: ``"rgbd_tuple"``); later versions check nothing. Risky Ant itself is not rendered
+#: (``render_mode`` stays ``None``).
+RENDER_MODES = list(AntEnv.metadata["render_modes"])
 
 
 def risky_ant_xml(
@@ -160,7 +166,10 @@ class RiskyAntEnv(MujocoEnv, utils.EzPickle):
         ((113,), dtype('float32'), np.float32(-30.0), np.float32(30.0))
     """
 
-    metadata = {"render_modes": [], "render_fps": int(round(1.0 / (TIMESTEP * FRAME_SKIP)))}
+    metadata = {
+        "render_modes": RENDER_MODES,
+        "render_fps": int(round(1.0 / (TIMESTEP * FRAME_SKIP))),
+    }
 
     def __init__(
         self,
@@ -181,6 +190,7 @@ class RiskyAntEnv(MujocoEnv, utils.EzPickle):
         gear: float = GEAR,
         frame_skip: int = FRAME_SKIP,
     ) -> None:
+        arguments = {name: value for name, value in locals().items() if name != "self"}
         if not 0.0 <= risk_probability <= 1.0:
             raise ValueError(f"risk_probability must lie in [0, 1], got {risk_probability}.")
         if frame_skip < 1:
@@ -188,24 +198,7 @@ class RiskyAntEnv(MujocoEnv, utils.EzPickle):
         check_non_negative(
             goal_radius=goal_radius, risk_radius=risk_radius, risk_penalty=risk_penalty
         )
-        utils.EzPickle.__init__(
-            self,
-            goal=goal,
-            goal_radius=goal_radius,
-            goal_bonus=goal_bonus,
-            speed_weight=speed_weight,
-            risk_centre=risk_centre,
-            risk_radius=risk_radius,
-            risk_penalty=risk_penalty,
-            risk_probability=risk_probability,
-            start_low=start_low,
-            start_high=start_high,
-            reset_noise_scale=reset_noise_scale,
-            timestep=timestep,
-            ctrl_limit=ctrl_limit,
-            gear=gear,
-            frame_skip=frame_skip,
-        )
+        utils.EzPickle.__init__(self, **arguments)
         self.goal = np.asarray(goal, dtype=np.float64)
         self.goal_radius = float(goal_radius)
         self.goal_bonus = float(goal_bonus)
@@ -220,7 +213,7 @@ class RiskyAntEnv(MujocoEnv, utils.EzPickle):
         self._xml = risky_ant_xml(timestep=timestep, ctrl_limit=ctrl_limit, gear=gear)
         # The instance metadata must agree with dt (MujocoEnv checks render_fps against it).
         self.metadata = {
-            "render_modes": [],
+            "render_modes": list(RENDER_MODES),
             "render_fps": int(round(1.0 / (timestep * frame_skip))),
         }
         MujocoEnv.__init__(self, "ant.xml", int(frame_skip), observation_space=None)
