@@ -107,6 +107,14 @@ def build_parser() -> argparse.ArgumentParser:
         "it the run's final evaluation repeats exactly)",
     )
     evaluate.add_argument("--guidance-scale", type=optional(float), default=None)
+    evaluate.add_argument(
+        "--risk-level",
+        type=float,
+        default=None,
+        help="the level (e.g. CVaR alpha) a risk-conditioned model acts at, within the range "
+        "it was trained on (default: the range's default level; output in "
+        "<run>/evaluation-risk-<level>)",
+    )
     evaluate.add_argument("--plots", action=argparse.BooleanOptionalAction, default=True)
     evaluate.add_argument(
         "--stochastic",
@@ -165,6 +173,10 @@ def _evaluate(args: argparse.Namespace) -> dict[str, Any]:
     path = Path(args.checkpoint)
     actor, _, payload = load_trained(path, device=args.device, guidance_scale=args.guidance_scale)
     extra, config = payload["extra"], payload["config"]
+    if args.risk_level is not None:  # before any episode: a level outside the range is refused
+        from torchrl_udac.modules import at_risk_level
+
+        actor = at_risk_level(actor, args.risk_level)
     result = evaluate_checkpoint(
         payload,
         actor,
@@ -174,7 +186,8 @@ def _evaluate(args: argparse.Namespace) -> dict[str, Any]:
         deterministic=not args.stochastic,
         device=args.device,
     )
-    output_dir = Path(args.output_dir) if args.output_dir else path.parent / "evaluation"
+    folder = "evaluation" if args.risk_level is None else f"evaluation-risk-{args.risk_level:g}"
+    output_dir = Path(args.output_dir) if args.output_dir else path.parent / folder
     return _finish(
         result,
         env_id=extra["env_id"],
@@ -183,7 +196,12 @@ def _evaluate(args: argparse.Namespace) -> dict[str, Any]:
         history=extra.get("evaluations", []),
         plots=args.plots,
         observation_stats=_observation_stats(extra),
-        extra={"checkpoint": str(path), "step": payload["step"], "seed": config.get("seed")},
+        extra={
+            "checkpoint": str(path),
+            "step": payload["step"],
+            "seed": config.get("seed"),
+            "risk_level": args.risk_level,
+        },
     )
 
 

@@ -8,6 +8,7 @@ from typing import TYPE_CHECKING, Any
 
 import torch
 
+from torchrl_udac.distortions import Distortion, RiskRange, distortion_or_range
 from torchrl_udac.modules import (
     DiffusionBehaviorModel,
     GuidanceClassifier,
@@ -17,12 +18,35 @@ from torchrl_udac.modules import (
 )
 from torchrl_udac.modules.mlp import make_mlp
 from torchrl_udac.objectives import UDACLoss
+from torchrl_udac.objectives.actor import check_risk_range_estimator
 from torchrl_udac.trainers.stepper import UDACStepper
 
 if TYPE_CHECKING:
     from torchrl_udac.baselines.algorithm import OfflineAlgorithm
 
-__all__ = ["build_udac", "make_udac"]
+__all__ = ["build_udac", "check_udac_distortion", "make_udac"]
+
+
+def check_udac_distortion(
+    distortion: str, distortion_params: dict | None, estimator: str = "sample"
+) -> Distortion | RiskRange:
+    """The distortion :func:`make_udac` builds from these arguments (the distortion's own
+    defaults, e.g. CVaR's ``alpha`` 0.1, when no parameters are given), or the
+    :class:`~torchrl_udac.distortions.RiskRange` of a risk-conditioned actor when a parameter is
+    a range; a clear error for anything it cannot build, before any network is.
+
+    Examples:
+        >>> check_udac_distortion("cvar", None)
+        CVaR(alpha=0.1)
+        >>> check_udac_distortion("cvar", {"alpha": [0.05, 1.0]}, "weights")
+        Traceback (most recent call last):
+            ...
+        ValueError: estimator='weights' uses one level's fixed quantile weights and cannot train a range of levels (alpha in [0.05, 1.0]); use estimator='sample', or one level.
+    """
+    described = distortion_or_range(distortion, distortion_params)
+    if isinstance(described, RiskRange):
+        check_risk_range_estimator(described, estimator)
+    return described
 
 
 def make_udac(
@@ -78,7 +102,9 @@ def make_udac(
             passed through with its defaults: ``distortion`` (``"cvar"``, ``"wang"``,
             ``"cpw"``, ``"pow"``, ``"neutral"``; ``"cvar"`` by default) and
             ``distortion_params`` (``None``: the distortion's defaults, e.g. CVaR's
-            ``alpha = 0.1``); ``num_tau_samples``, ``estimator``, ``critic_reduction``,
+            ``alpha = 0.1``; a range ``(low, high)`` instead of a number, e.g.
+            ``{"alpha": (0.05, 1.0)}``, builds a risk-conditioned actor: ``actor.at_level(0.1)``
+            then gives the policy at one level of the range); ``num_tau_samples``, ``estimator``, ``critic_reduction``,
             ``behavior_grad``, ``perturbation_penalty`` (see
             :class:`~torchrl_udac.objectives.DistortedActorLoss`); ``num_quantiles``,
             ``num_target_quantiles``, ``kappa``, ``gamma``, ``conservative_weight`` (0, as
@@ -98,6 +124,10 @@ def make_udac(
         >>> _, _, loss = make_udac(4, 2, hidden=8, kappa=2.0, conservative_temperature=0.5)
         >>> loss.critic_loss.kappa, loss.critic_loss.conservative_temperature
         (2.0, 0.5)
+        >>> actor, critic, loss = make_udac(
+        ...     4, 2, hidden=16, num_steps=3, distortion_params={"alpha": (0.05, 1.0)})
+        >>> actor.risk_range.low, actor.risk_range.high, actor.at_level(0.5).level
+        (0.05, 1.0, 0.5)
     """
     if observation_dim < 1 or action_dim < 1:
         raise ValueError(
@@ -109,6 +139,11 @@ def make_udac(
             "hidden and critic_hidden must be >= 1 and num_layers >= 2, got "
             f"hidden={hidden}, critic_hidden={critic_hidden}, num_layers={num_layers}."
         )
+    described = check_udac_distortion(
+        loss_kwargs.get("distortion", "cvar"),
+        loss_kwargs.get("distortion_params"),
+        loss_kwargs.get("estimator", "sample"),
+    )
     sizes = (hidden,) * num_layers
     actor = _make_actor(
         observation_dim,
@@ -122,6 +157,7 @@ def make_udac(
         num_classes=num_classes,
         guidance_scale=guidance_scale,
         guidance_class=guidance_class,
+        risk_range=described if isinstance(described, RiskRange) else None,
     )
     critic_sizes = sizes if critic_hidden is None else (critic_hidden,) * num_layers
     critic = make_quantile_critic(
@@ -147,6 +183,7 @@ def _make_actor(
     num_classes: int | None,
     guidance_scale: float,
     guidance_class: int,
+    risk_range: RiskRange | None = None,
 ) -> PerturbationActor:
     """UDAC's actor (see :func:`make_udac`): the perturbation network over the diffusion
     behaviour model and its guidance classifier, built in this order."""
@@ -172,7 +209,10 @@ def _make_actor(
     return PerturbationActor(
         behavior,
         lam=lam,
-        perturbation=make_mlp(observation_dim + action_dim, action_dim, sizes),
+        perturbation=make_mlp(
+            observation_dim + action_dim + (risk_range is not None), action_dim, sizes
+        ),
+        risk_range=risk_range,
     )
 
 

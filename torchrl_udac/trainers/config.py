@@ -71,7 +71,10 @@ class TrainConfig:
         lam: perturbation scale ``lambda``.
         distortion: ``cvar``, ``wang``, ``cpw``, ``pow`` or ``neutral``.
         distortion_params: JSON object of the distortion's parameters (``""``: its default,
-            CVaR alpha 0.1).
+            CVaR alpha 0.1); a range such as ``{"alpha": [0.05, 1.0]}`` trains one
+            risk-conditioned model for every level in it (``udac evaluate --risk-level``
+            chooses the level; the run's own evaluations act at the range's default level,
+            see :class:`~torchrl_udac.distortions.RiskRange`).
         hidden: hidden width of the behaviour, classifier and perturbation networks (three
             hidden layers each), and of the baselines' networks.
         critic_hidden: hidden width of UDAC's quantile critic (three hidden layers).

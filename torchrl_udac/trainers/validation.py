@@ -90,8 +90,8 @@ def _check_names(config: TrainConfig) -> None:
     """Every name of ``config`` known: method, recipe, reward preset, distortion (built with its
     parameters), label, estimator, critic reduction, logger and device."""
     from torchrl_udac.data import RECIPES
-    from torchrl_udac.distortions import make_distortion
     from torchrl_udac.envs.stochastic_rewards import PRESETS
+    from torchrl_udac.trainers.builder import check_udac_distortion
 
     _ = config.method_key  # raises on an unknown method
     if config.dataset_id is None and config.recipe not in RECIPES:
@@ -114,9 +114,10 @@ def _check_names(config: TrainConfig) -> None:
             raise ValueError(
                 f"{_flag(name)} must be one of {', '.join(allowed)}, got {getattr(config, name)!r}."
             )
-    params = config.parsed_distortion_params() or {}
     try:
-        make_distortion(config.distortion, **params)
+        check_udac_distortion(
+            config.distortion, config.parsed_distortion_params(), config.estimator
+        )
     except (TypeError, ValueError) as err:
         raise ValueError(f"--distortion {config.distortion!r}: {err}") from None
     try:
