@@ -3,11 +3,11 @@
 The fast path computes the same losses, gradients and parameter updates as the straightforward
 code, to float rounding (``tests/trainers/test_fast_path.py`` checks it on a fixed seed): the
 quantile Huber loss forms its gradient in the forward pass
-(:func:`~torchrl_udac.objectives.fused_quantile_huber_loss`), Adam runs as one fused kernel per
-optimiser, and the soft target update is one ``foreach`` call. It is on by default. For
+(:func:`~torchrl_udac.objectives.fused_quantile_huber_loss`) and Adam runs as PyTorch's fused
+kernel (:func:`~torchrl_udac.trainers.stepper.make_adam`). It is on by default. For
 debugging, the straightforward path runs inside :func:`straightforward`, or everywhere when the
-environment variable ``TORCHRL_UDAC_STRAIGHTFORWARD=1`` is set (``udac train
---straightforward``).
+environment variable ``TORCHRL_UDAC_STRAIGHTFORWARD=1`` is set (``udac train`` included). The
+optimisers are chosen when a stepper is built, the loss at every call.
 
 Examples:
     >>> enabled()
