@@ -199,6 +199,9 @@ class OfflineTrainer(ResumableMixin):
         3
     """
 
+    #: a signal number once a signal asked the run to stop; it stops after the current step
+    stop_requested: int | None = None
+
     def __init__(
         self,
         loss: UDACLoss | LossModule,
@@ -312,6 +315,8 @@ class OfflineTrainer(ResumableMixin):
         return self.replay_buffer.sample().to(self.device)
 
     def _after_step(self) -> None:
+        if self.stop_requested is not None:  # a signal asked for a stop: here, between steps
+            raise SystemExit(128 + self.stop_requested)
         step = self.step
         # the step's metrics stay on the device until a record or the progress bar reads them:
         # a float() of each one per step would wait for the device at every step on a GPU

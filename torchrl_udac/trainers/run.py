@@ -60,10 +60,17 @@ def run_training(config: TrainConfig) -> dict[str, Any]:
         parallel.close()
 
 
+#: The trainer that runs now, if any: a SIGTERM asks it to stop after its current step.
+_TRAINING: list[Any] = []
+
+
 @contextlib.contextmanager
 def _terminate_cleanly() -> Iterator[None]:
     """Within the block, SIGTERM raises ``SystemExit(143)`` in the main thread (elsewhere it is
-    left alone), so that ``finally`` blocks and exit handlers run."""
+    left alone), so that ``finally`` blocks and exit handlers run. While a trainer runs (see
+    :data:`_TRAINING`), it stops at the end of the gradient step under way instead: an exception
+    raised from a signal handler deep inside an update (in autograd, say) may reach the top as
+    another exception."""
     import threading
 
     if threading.current_thread() is not threading.main_thread():
@@ -71,6 +78,9 @@ def _terminate_cleanly() -> Iterator[None]:
         return
 
     def _exit(signum: int, frame: Any) -> None:
+        if _TRAINING:
+            _TRAINING[-1].stop_requested = signum
+            return
         raise SystemExit(128 + signum)
 
     before = signal.signal(signal.SIGTERM, _exit)
@@ -230,7 +240,11 @@ def _train_and_evaluate(
         output_dir = Path(config.output_dir)
         atomic_write_text(output_dir / "config.json", json.dumps(asdict(config), indent=1))
     start_step = trainer.step
-    run = trainer.train()
+    _TRAINING.append(trainer)
+    try:
+        run = trainer.train()
+    finally:
+        _TRAINING.remove(trainer)
     if not main_rank:
         return run, None
     rate = run["updates_per_second"]
