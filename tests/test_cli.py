@@ -5,6 +5,7 @@ from __future__ import annotations
 import gc
 import json
 import sys
+from dataclasses import fields
 
 import numpy as np
 import pytest
@@ -31,6 +32,7 @@ from torchrl_udac.data import (
 )
 from torchrl_udac.envs import RISKY_POINTMASS_ID, make_env
 from torchrl_udac.trainers import CheckpointError
+from torchrl_udac.trainers.presets import preset_values
 
 BUDGET = 50
 TINY = [
@@ -69,7 +71,10 @@ def test_every_config_field_is_a_flag():
     parser = build_parser()
     args = parser.parse_args(["train"])
     assert {f for f in vars(args)} >= set(TrainConfig.__dataclass_fields__)
-    assert args.steps == DEFAULT_STEPS and args.lam == 0.25 and args.distortion == "cvar"
+    # the flags' defaults: the dataclass's, with the default preset's settings over them
+    expected = {f.name: f.default for f in fields(TrainConfig)} | preset_values()
+    assert {name: getattr(args, name) for name in expected} == expected
+    assert args.steps != DEFAULT_STEPS and args.lam == 1.0 and args.distortion == "cvar"
     args = parser.parse_args(
         ["train", "--lam", "0.5", "--distortion", "wang", "--no-plots", "--dataset-id", "a/b-v0"]
     )

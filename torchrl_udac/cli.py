@@ -33,6 +33,12 @@ from torchrl_udac.trainers.config import (
     RESUMABLE_SETTINGS,
     TrainConfig,
 )
+from torchrl_udac.trainers.presets import (
+    DEFAULT_PRESET,
+    PRESETS,
+    describe_presets,
+    preset_values,
+)
 from torchrl_udac.trainers.reload import (
     _observation_stats,
     evaluate_checkpoint,
@@ -53,6 +59,7 @@ __all__ = [
     "evaluation_env",
     "load_trained",
     "main",
+    "train_config",
 ]
 
 # The library's names that this module offered before it only parsed and dispatched.
@@ -66,17 +73,70 @@ _REEXPORTED = (
 )
 
 
-def _add_config_flags(parser: argparse.ArgumentParser) -> None:
-    add_dataclass_flags(parser, TrainConfig, choices=CONFIG_FLAG_CHOICES, help=CONFIG_FLAG_HELP)
+def _add_config_flags(parser: argparse.ArgumentParser, preset: str, method: str) -> None:
+    parser.add_argument(
+        "--preset",
+        choices=sorted(PRESETS),
+        default=preset,
+        help=f"default: {DEFAULT_PRESET} (the flags' defaults below; any flag overrides its "
+        f"preset). {describe_presets()}",
+    )
+    add_dataclass_flags(
+        parser,
+        TrainConfig,
+        choices=CONFIG_FLAG_CHOICES,
+        help=CONFIG_FLAG_HELP,
+        defaults=preset_values(preset, method),
+    )
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """The ``udac`` argument parser.
+def _named_preset(argv: Sequence[str]) -> tuple[str, str]:
+    """The preset and the method a ``udac train`` command line names: the defaults of its
+    other flags depend on them. A name the parser refuses gives the default here."""
+    from torchrl_udac.baselines import canonical_method
+
+    if not argv or argv[0] != "train":
+        return DEFAULT_PRESET, TrainConfig.method
+    first = argparse.ArgumentParser(add_help=False)
+    first.add_argument("--preset", default=DEFAULT_PRESET)
+    first.add_argument("--method", default=TrainConfig.method)
+    named, _ = first.parse_known_args(list(argv[1:]))
+    preset = named.preset if named.preset in PRESETS else DEFAULT_PRESET
+    try:
+        method = canonical_method(named.method)
+    except ValueError:  # refused by the config's validation, with the list of methods
+        method = TrainConfig.method
+    return preset, method
+
+
+def train_config(argv: Sequence[str]) -> TrainConfig:
+    """The :class:`TrainConfig` of a ``udac train`` command line (``argv`` from ``"train"`` on):
+    its preset's settings, then the flags it gives.
+
+    Examples:
+        >>> train_config(["train", "--preset", "published", "--steps", "5"]).steps
+        5
+        >>> train_config(["train", "--preset", "published"]).lam
+        0.25
+        >>> train_config(["train"]).n_step, train_config(["train", "--method", "iql"]).n_step
+        (10, 1)
+    """
+    args = build_parser(*_named_preset(argv)).parse_args(list(argv))
+    return TrainConfig(**{f.name: getattr(args, f.name) for f in fields(TrainConfig)})
+
+
+def build_parser(
+    preset: str = DEFAULT_PRESET, method: str = TrainConfig.method
+) -> argparse.ArgumentParser:
+    """The ``udac`` argument parser; the defaults of ``udac train``'s flags are those of
+    ``preset`` for ``method`` (see :mod:`torchrl_udac.trainers.presets`).
 
     Examples:
         >>> args = build_parser().parse_args(["train", "--steps", "5", "--clip-grad-norm", "none"])
         >>> args.steps, args.clip_grad_norm, args.lam
-        (5, None, 0.25)
+        (5, None, 1.0)
+        >>> build_parser("published").parse_args(["train"]).lam
+        0.25
     """
     parser = argparse.ArgumentParser(prog="udac", description=__doc__.split("\n\n")[0])
     sub = parser.add_subparsers(dest="command", required=True)
@@ -89,7 +149,7 @@ def build_parser() -> argparse.ArgumentParser:
     collect.add_argument("--force", action="store_true", help="rebuild a stored dataset")
 
     train = sub.add_parser("train", help="train UDAC, evaluate, write tables and figures")
-    _add_config_flags(train)
+    _add_config_flags(train, preset, method)
 
     evaluate = sub.add_parser("evaluate", help="evaluate a checkpoint of `udac train`")
     evaluate.add_argument("--checkpoint", required=True)
@@ -215,12 +275,14 @@ def _train(config: TrainConfig) -> dict[str, Any]:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``udac`` console script; returns the exit status."""
-    parser = build_parser()
+    argv = sys.argv[1:] if argv is None else list(argv)
+    parser = build_parser(*_named_preset(argv))
     args = parser.parse_args(argv)
     if args.command == "collect":
         return _collect(args)
     if args.command == "train":
         values = {f.name: getattr(args, f.name) for f in fields(TrainConfig)}
+        print(f"[train] preset {args.preset} (udac train --help lists it)", file=sys.stderr)
         _train(TrainConfig(**values))
         return 0
     if args.command == "evaluate":

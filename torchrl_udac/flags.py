@@ -59,10 +59,12 @@ def add_dataclass_flags(
     *,
     choices: Mapping[str, Sequence[Any]] | None = None,
     help: Mapping[str, str] | None = None,
+    defaults: Mapping[str, Any] | None = None,
 ) -> argparse.ArgumentParser:
     """Adds one ``--field-name`` flag per field of the dataclass ``cls`` to ``parser``.
 
-    Each flag's default is the field's default; booleans get ``--name`` / ``--no-name``.
+    Each flag's default is the field's default, or its value in ``defaults``; booleans get
+    ``--name`` / ``--no-name``.
 
     Args:
         parser: the parser (or sub-parser) to extend.
@@ -71,6 +73,8 @@ def add_dataclass_flags(
     Keyword Args:
         choices: allowed values of some fields, ``{field_name: values}``.
         help: extra help text of some fields, appended to ``"default: ..."``.
+        defaults: defaults of some fields that replace the dataclass's (a preset's), shown in
+            the help as the flags' defaults.
 
     Returns:
         ``parser``.
@@ -95,16 +99,19 @@ def add_dataclass_flags(
         raise TypeError(f"{cls!r} is not a dataclass.")
     choices = dict(choices or {})
     help = dict(help or {})
-    unknown = (set(choices) | set(help)) - {f.name for f in dataclasses.fields(cls)}
+    defaults = dict(defaults or {})
+    unknown = (set(choices) | set(help) | set(defaults)) - {f.name for f in dataclasses.fields(cls)}
     if unknown:
-        raise TypeError(f"{cls.__name__} has no fields {sorted(unknown)} (given choices/help).")
+        raise TypeError(
+            f"{cls.__name__} has no fields {sorted(unknown)} (given choices/help/defaults)."
+        )
     for field in dataclasses.fields(cls):
         if field.default is dataclasses.MISSING:
             raise TypeError(
                 f"{cls.__name__}.{field.name} has no default; every command-line field needs one."
             )
         flag = "--" + field.name.replace("_", "-")
-        default = field.default
+        default = defaults.get(field.name, field.default)
         help_text = f"default: {default}" + (f" {help[field.name]}" if field.name in help else "")
         base, parse = _field_parser(cls, field)
         if base == "bool":

@@ -23,10 +23,12 @@ ALIASES = {"methods": "method", "seeds": "seed", "datasets": "dataset_id"}
 MANAGED = ("output_dir", "resume", "overwrite")
 
 
-def _train_fields() -> dict[str, Any]:
+def _train_fields() -> dict[str, str]:
+    """The ``udac train`` settings a grid may set, and the type of each."""
     from torchrl_udac.trainers import TrainConfig
 
-    return {f.name: f for f in fields(TrainConfig) if f.name not in MANAGED}
+    known = {f.name: str(f.type) for f in fields(TrainConfig) if f.name not in MANAGED}
+    return {**known, "preset": "str"}
 
 
 def _field_name(key: str) -> str:
@@ -84,7 +86,7 @@ def grid_axes(
             )
         if name in axes or name in fixed:
             raise ValueError(f"The grid sets {name!r} twice (as {key!r} and another spelling).")
-        kind = str(known[name].type).replace(" ", "")
+        kind = known[name].replace(" ", "")
         if isinstance(value, (list, tuple)):
             if not value:
                 raise ValueError(f"The grid's {key!r} is an empty list; give at least one value.")
@@ -235,18 +237,15 @@ def plan_cells(
 def check_cells(cells: Sequence[Cell]) -> None:
     """Parses and validates every cell's ``udac train`` arguments (as ``udac train`` does before
     any work), so that a wrong flag or value is refused before the grid starts."""
-    from torchrl_udac.cli import build_parser
-    from torchrl_udac.trainers import TrainConfig
+    from torchrl_udac.cli import train_config
 
-    parser = build_parser()
     for cell in cells:
         try:
             with contextlib.redirect_stderr(sys.stdout):
-                args = parser.parse_args(list(cell.argv))
+                config = train_config(cell.argv)
         except SystemExit:
             raise ValueError(f"`{cell.command}` is refused by `udac train` (above).") from None
-        values = {f.name: getattr(args, f.name) for f in fields(TrainConfig)}
         try:
-            TrainConfig(**values).validate()
+            config.validate()
         except ValueError as err:
             raise ValueError(f"`{cell.command}`: {err}") from None
