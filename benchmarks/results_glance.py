@@ -1,5 +1,5 @@
 """Rows over training seeds from finished ``udac train`` runs, several builds of a dataset in one
-Markdown table (the layout of "Every build of the recipe at a glance" in ``docs/results.md``).
+Markdown table (the layout of ``docs/experiments/builds-at-a-glance.md``).
 
 Each ``--row BUILD=FOLDER`` is one row: ``FOLDER`` holds one sub-folder per training seed (the
 ``<output>/<method>`` folder of ``benchmarks/pointmass_results.py``; several folders, separated by
