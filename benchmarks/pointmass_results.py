@@ -7,13 +7,14 @@ CPUs), on a running Ray cluster with ``--address`` (or ``RAY_ADDRESS``), or, wit
 ``results.json`` are kept (pass ``--force`` to redo them) and a run that an interrupted attempt
 left with a checkpoint continues from it (``udac train --resume``), so an interrupted grid
 continues where it stopped. Then the script writes a Markdown report (default
-``<output>/results.md``, the layout of ``docs/results.md``): the table of the paper (mean /
+``<output>/results.md``; ``docs/experiments/pointmass-grid.md`` is one): the table of the paper (mean /
 median / CVaR_0.1 / violations over ``--eval-episodes`` episodes, mean (std) over seeds), the
 measured rows beside the rows quoted from the paper, the exact command and wall time of every
 run (with the step it resumed at, if it did), and the lambda figure (CVaR_0.1 of UDAC against
 lambda, a PNG beside the report). The report ends with the line :data:`HAND_WRITTEN`;
 whatever follows that line in an existing report (an analysis written by hand) is kept when the
-report is regenerated.
+report is regenerated, and an existing file without that line (a page written by hand, such as
+``docs/results.md``) is refused before anything runs.
 
 Usage::
 
@@ -395,6 +396,17 @@ def hand_written_part(doc: Path) -> str:
     return "" if marker < 0 else text[marker + len(HAND_WRITTEN) + 1 :]
 
 
+def check_doc(doc: Path) -> None:
+    """Refuses to write the report over an existing file that lacks :data:`HAND_WRITTEN`: all of
+    it would be replaced, and a file without that line is not a report of this script."""
+    if doc.is_file() and HAND_WRITTEN + "\n" not in doc.read_text(encoding="utf-8"):
+        raise SystemExit(
+            f"--doc {doc} exists and has no line {HAND_WRITTEN!r}, so the report would replace "
+            "all of it. Pass another --doc (the report of the grid on the docs' data is "
+            "docs/experiments/pointmass-grid.md), or move the file away."
+        )
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--output", default="runs/pointmass", help="root of the run folders")
@@ -431,6 +443,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.in_process and (args.address or args.num_cpus):
         raise SystemExit("--address and --num-cpus size Ray; --in-process runs without it.")
     args.doc = args.doc or str(Path(args.output) / "results.md")
+    if not args.dry_run:
+        check_doc(Path(args.doc))
     runs = plan_runs(args)
     if args.dry_run:
         for run in runs:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import shlex
+from pathlib import Path
 
 import pytest
 
@@ -190,3 +191,31 @@ def test_the_report_says_when_runs_trained_on_different_data(harness):
         "1 run recorded none)"
     )
     assert harness.dataset_note([{}, {}]) == ""  # runs that predate the record
+
+
+def test_a_page_written_by_hand_is_not_replaced(harness, tmp_path):
+    page = tmp_path / "results.md"
+    page.write_text("# Summary\n\nWritten by hand.\n")
+    argv = ["--output", str(tmp_path / "grid"), "--methods", "td3bc", "--seeds", "0", "--lams", ""]
+    with pytest.raises(SystemExit, match="no line"):
+        harness.main([*argv, "--doc", str(page), "--report-only"])
+    with pytest.raises(SystemExit, match="no line"):
+        harness.main([*argv, "--doc", str(page)])  # refused before any run starts
+    assert page.read_text() == "# Summary\n\nWritten by hand.\n"
+    assert not (tmp_path / "grid").exists()
+
+
+def test_the_docs_grid_page_keeps_its_hand_written_part(harness, tmp_path, capsys):
+    page = Path(__file__).resolve().parents[2] / "docs" / "experiments" / "pointmass-grid.md"
+    text = page.read_text()
+    assert text.count(harness.HAND_WRITTEN + "\n") == 1
+    hand = harness.hand_written_part(page)
+    assert hand.startswith("## What the runs show\n")
+    copy = tmp_path / "pointmass-grid.md"
+    copy.write_text(text)
+    argv = ["--output", str(tmp_path / "none"), "--lams", "", "--report-only", "--doc", str(copy)]
+    assert harness.main(argv) == 0
+    capsys.readouterr()
+    regenerated = copy.read_text()
+    assert regenerated.startswith("# Risky PointMass results\n")
+    assert regenerated.endswith(harness.HAND_WRITTEN + "\n" + hand)
