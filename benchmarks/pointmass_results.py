@@ -402,7 +402,7 @@ def check_doc(doc: Path) -> None:
     if doc.is_file() and HAND_WRITTEN + "\n" not in doc.read_text(encoding="utf-8"):
         raise SystemExit(
             f"--doc {doc} exists and has no line {HAND_WRITTEN!r}, so the report would replace "
-            "all of it. Pass another --doc (the report of the grid on the docs' data is "
+            "all of it. Pass another --doc (the grid's page in the docs is "
             "docs/experiments/pointmass-grid.md), or move the file away."
         )
 
