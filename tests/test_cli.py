@@ -11,6 +11,7 @@ import pytest
 import torch
 import torchrl
 
+from tests.cli_helpers import BUDGET, DATASET_ID, pointmass_root, write_pointmass
 from torchrl_udac.cli import (
     DEFAULT_STEPS,
     TrainConfig,
@@ -32,7 +33,6 @@ from torchrl_udac.data import (
 from torchrl_udac.envs import RISKY_POINTMASS_ID, make_env
 from torchrl_udac.trainers import CheckpointError
 
-BUDGET = 50
 TINY = [
     "--steps", "4", "--batch-size", "16", "--hidden", "8", "--diffusion-steps", "2",
     "--num-quantiles", "4", "--num-tau-samples", "4", "--eval-episodes", "2",
@@ -42,27 +42,10 @@ TINY = [
 ]  # fmt: skip
 
 
-def _write_pointmass(root, seed):
-    """A tiny random-policy Risky PointMass dataset under the recipe's id (replacing one)."""
-    env = make_env(RISKY_POINTMASS_ID)
-    obs_space, act_space = spaces_from_env(env)
-    write_minari_dataset(
-        recipe_dataset_id("riskypointmass", budget=BUDGET),
-        collect_episodes(env, None, num_episodes=3, seed=seed),
-        observation_space=obs_space,
-        action_space=act_space,
-        env_id=RISKY_POINTMASS_ID,
-        root=root,
-        force=True,
-    )
-
-
 @pytest.fixture(scope="module")
 def datasets_root(tmp_path_factory):
     """A tiny random-policy Risky PointMass dataset stored under the recipe's id."""
-    root = tmp_path_factory.mktemp("datasets")
-    _write_pointmass(root, seed=0)
-    return str(root)
+    return pointmass_root(tmp_path_factory)
 
 
 def test_every_config_field_is_a_flag():
@@ -120,9 +103,8 @@ def test_collect_reuses_a_stored_dataset(datasets_root, capsys):
     argv = ["collect", "riskypointmass", "--budget", str(BUDGET), "--datasets-root", datasets_root]
     assert main(argv) == 0
     captured = capsys.readouterr()
-    dataset_id = recipe_dataset_id("riskypointmass", budget=BUDGET)
-    assert captured.out.strip().endswith(dataset_id)
-    digest = dataset_digest(dataset_id, datasets_root)
+    assert captured.out.strip().endswith(DATASET_ID)
+    digest = dataset_digest(DATASET_ID, datasets_root)
     assert f"data digest (SHA-256 of the arrays): {digest}" in captured.err
     build = build_environment()
     assert f"torch {build['torch']}, CPU kernels {build['cpu_capability']}" in captured.err
@@ -391,14 +373,14 @@ def test_evaluate_checkpoint_repeats_the_final_evaluation(datasets_root, tmp_pat
 
 def test_resume_on_rebuilt_data_is_refused(tmp_path):
     root, run = tmp_path / "datasets", tmp_path / "run"
-    _write_pointmass(root, seed=0)
+    write_pointmass(root, seed=0)
     base = ["train", *TINY, "--datasets-root", str(root), "--output-dir", str(run), "--no-plots"]
     main([*base, "--steps", "2", "--eval-interval", "0"])
-    digest = dataset_digest(recipe_dataset_id("riskypointmass", budget=BUDGET), root)
+    digest = dataset_digest(DATASET_ID, root)
     assert json.loads((run / "results.json").read_text())["dataset_sha256"] == digest
     saved = (run / "checkpoint.pt").read_bytes()
     config = (run / "config.json").read_text()
-    _write_pointmass(root, seed=1)  # the same id, other data
+    write_pointmass(root, seed=1)  # the same id, other data
     with pytest.raises(CheckpointError, match=f"was trained on data with digest {digest}"):
         main([*base, "--resume", "--eval-interval", "0", "--steps", "6"])
     assert (run / "checkpoint.pt").read_bytes() == saved  # the run is left as it was

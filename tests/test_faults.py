@@ -16,21 +16,19 @@ import numpy as np
 import pytest
 import torch
 
+from tests.cli_helpers import BUDGET, DATASET_ID, pointmass_root, write_pointmass
 from tests.trainers.trainer_helpers import tiny_dataset, tiny_trainer, tiny_udac
 from torchrl_udac._run_folder import RunFolderBusyError, lock_run_folder
 from torchrl_udac.cli import RESUMABLE_SETTINGS, build_parser, main
 from torchrl_udac.data import (
-    collect_episodes,
     dataset_digest,
     dataset_path,
     load_minari_buffer,
-    recipe_dataset_id,
-    spaces_from_env,
     write_minari_dataset,
 )
 from torchrl_udac.data.episodes import Episode
 from torchrl_udac.data.writer import box_space
-from torchrl_udac.envs import RISKY_POINTMASS_ID, make_env
+from torchrl_udac.envs import RISKY_POINTMASS_ID
 from torchrl_udac.trainers import (
     CheckpointError,
     NonFiniteError,
@@ -41,7 +39,6 @@ from torchrl_udac.trainers import (
 )
 from torchrl_udac.trainers.guards import check_due
 
-BUDGET = 50
 TINY = [
     "--steps", "4", "--batch-size", "16", "--hidden", "8", "--diffusion-steps", "2",
     "--num-quantiles", "4", "--num-tau-samples", "4", "--eval-episodes", "2",
@@ -49,28 +46,11 @@ TINY = [
     "--log-interval", "1", "--no-progress", "--no-plots", "--dataset-budget", str(BUDGET),
     "--eval-num-envs", "2",
 ]  # fmt: skip
-DATASET_ID = recipe_dataset_id("riskypointmass", budget=BUDGET)
-
-
-def _write_pointmass(root, seed=0):
-    env = make_env(RISKY_POINTMASS_ID)
-    obs_space, act_space = spaces_from_env(env)
-    write_minari_dataset(
-        DATASET_ID,
-        collect_episodes(env, None, num_episodes=3, seed=seed),
-        observation_space=obs_space,
-        action_space=act_space,
-        env_id=RISKY_POINTMASS_ID,
-        root=root,
-        force=True,
-    )
 
 
 @pytest.fixture(scope="module")
 def datasets_root(tmp_path_factory):
-    root = tmp_path_factory.mktemp("datasets")
-    _write_pointmass(root)
-    return str(root)
+    return pointmass_root(tmp_path_factory)
 
 
 def _train_argv(root, run, *flags):
@@ -225,7 +205,7 @@ def test_resume_accepts_the_safe_changes_listed_in_help(datasets_root, tmp_path,
 
 def test_resume_refuses_arrays_changed_in_place(tmp_path):
     root, run = tmp_path / "datasets", tmp_path / "run"
-    _write_pointmass(root)
+    write_pointmass(root)
     assert main(_train_argv(root, run, "--steps", "2")) == 0
     recorded = dataset_digest(DATASET_ID, root)
     with h5py.File(dataset_path(DATASET_ID, root) / "data" / "main_data.hdf5", "r+") as file:
