@@ -37,28 +37,13 @@ from pathlib import Path
 import torch
 import torch.distributed as dist
 import torch.multiprocessing as mp
-from tensordict import TensorDict
 
 from torchrl_udac.trainers import make_udac
 from torchrl_udac.trainers.distributed import DataParallel
 from torchrl_udac.trainers.stepper import UDACStepper
 
-OBS_DIM, ACT_DIM = 17, 6
-
-
-def random_batch(n: int, device: str) -> TensorDict:
-    return TensorDict(
-        {
-            "observation": torch.randn(n, OBS_DIM),
-            "action": torch.rand(n, ACT_DIM) * 2 - 1,
-            ("next", "observation"): torch.randn(n, OBS_DIM),
-            ("next", "reward"): torch.randn(n, 1),
-            ("next", "done"): torch.zeros(n, 1, dtype=torch.bool),
-            ("next", "terminated"): torch.zeros(n, 1, dtype=torch.bool),
-            "guidance_label": torch.randint(0, 2, (n,)),
-        },
-        batch_size=[n],
-    ).to(device)
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from update_throughput import ACT_DIM, OBS_DIM, random_batch  # noqa: E402  (a sibling script)
 
 
 def _free_port() -> int:
