@@ -88,6 +88,7 @@ from torchrl_udac.data.writer import (
     box_space,
     spaces_from_env,
     summarize_episodes,
+    write_env_dataset,
     write_minari_dataset,
 )
 
@@ -155,5 +156,6 @@ __all__ = [
     "torchrl_d4rl_to_tensordict",
     "train_sac",
     "validate_dataset_id",
+    "write_env_dataset",
     "write_minari_dataset",
 ]

@@ -62,7 +62,7 @@ from torchrl_udac.data.recipe_specs import (
 )
 from torchrl_udac.data.sac import SACConfig, train_sac
 from torchrl_udac.data.store import dataset_exists, datasets_root
-from torchrl_udac.data.writer import spaces_from_env, write_minari_dataset
+from torchrl_udac.data.writer import write_env_dataset
 from torchrl_udac.envs import make_env
 
 __all__ = [
@@ -82,6 +82,13 @@ def _make_env(env_id: str, seed: int | None = None):
     return make_env(env_id, seed=seed)
 
 
+def _target(recipe: str, seed: int, budget: int | None) -> tuple[Any, int, str]:
+    """A recipe's spec, its budget (the spec's default for ``None``) and its dataset id."""
+    spec = _spec(recipe)
+    budget = spec.default_budget if budget is None else int(budget)
+    return spec, budget, recipe_dataset_id(recipe, seed=seed, budget=budget)
+
+
 def _already_built(dataset_id: str, root: Any, force: bool) -> bool:
     if dataset_exists(dataset_id, root) and not force:
         print(f"[recipe] {dataset_id} is already built; reusing it (force=True rebuilds).")
@@ -97,9 +104,7 @@ def _replay_recipe(
     root: str | os.PathLike | None = None,
     force: bool = False,
 ) -> str:
-    spec = _spec(recipe)
-    budget = spec.default_budget if budget is None else int(budget)
-    dataset_id = recipe_dataset_id(recipe, seed=seed, budget=budget)
+    spec, budget, dataset_id = _target(recipe, seed, budget)
     if _already_built(dataset_id, root, force):
         return dataset_id
     random_steps, epoch = sac_schedule(budget, 1_000, spec.epoch)
@@ -117,7 +122,6 @@ def _replay_recipe(
     env = _make_env(env_id)
     run = train_sac(env, config)
     episodes = split_episodes(run.replay, incomplete="truncate")
-    obs_space, act_space = spaces_from_env(env)
     kind = spec.behaviour
     loss_name = "DistributionalSACLoss" if critic == "quantile" else "torchrl SACLoss"
     metadata = {
@@ -130,17 +134,15 @@ def _replay_recipe(
         "sac_wall_time_s": run.wall_time,
         "last_episode_cut_by_end_of_training": _cut(run.replay),
     }
-    write_minari_dataset(
+    write_env_dataset(
         dataset_id,
         episodes,
-        observation_space=obs_space,
-        action_space=act_space,
+        env,
         env_id=env_id,
         root=root,
         metadata=metadata,
         algorithm_name=f"{kind} ({loss_name}), full replay buffer",
         description=f"Replay buffer of an online {kind} run on {env_id} ({budget} transitions).",
-        force=True,
     )
     return dataset_id
 
@@ -248,9 +250,7 @@ def _mujoco_recipe(
     force: bool = False,
 ) -> str:
     env, level = recipe.rsplit("-", 1)
-    spec = _spec(recipe)
-    budget = spec.default_budget if budget is None else int(budget)
-    dataset_id = recipe_dataset_id(recipe, seed=seed, budget=budget)
+    spec, budget, dataset_id = _target(recipe, seed, budget)
     if _already_built(dataset_id, root, force):
         return dataset_id
     env_id = spec.env_id
@@ -259,7 +259,6 @@ def _mujoco_recipe(
     final = run["checkpoints"][-1]
     medium = medium_checkpoint(run["checkpoints"])
     rollout_env = _make_env(env_id)
-    obs_space, act_space = spaces_from_env(rollout_env)
     metadata: dict[str, Any] = {
         "recipe": recipe,
         "seed": seed,
@@ -284,17 +283,15 @@ def _mujoco_recipe(
             )
         metadata["behavior_policy"] = f"SAC checkpoint at step {chosen['step']} (sampled actions)"
         metadata["behavior_checkpoint_eval_return"] = chosen["eval_return"]
-    write_minari_dataset(
+    write_env_dataset(
         dataset_id,
         episodes,
-        observation_space=obs_space,
-        action_space=act_space,
+        rollout_env,
         env_id=env_id,
         root=root,
         metadata=metadata,
         algorithm_name="SAC (torchrl SACLoss)",
         description=f"{level} data on {env_id}, built locally (budget {budget}).",
-        force=True,
     )
     return dataset_id
 

@@ -284,7 +284,7 @@ def install_shipped_dataset(recipe: str, root: str | os.PathLike | None = None) 
     Raises:
         ShippedDataError: the package's file is missing or corrupt.
     """
-    from torchrl_udac.data.writer import spaces_from_env, write_minari_dataset
+    from torchrl_udac.data.writer import write_env_dataset
     from torchrl_udac.envs import make_env
 
     dataset_id = shipped_dataset_id(recipe)
@@ -295,13 +295,11 @@ def install_shipped_dataset(recipe: str, root: str | os.PathLike | None = None) 
     episodes = load_shipped_episodes(recipe)
 
     env_id = record["env_id"]
-    obs_space, act_space = spaces_from_env(make_env(env_id))
     keep = ("data_sha256", "file_sha256", "algorithm_name", "description", "env_id")
-    write_minari_dataset(
+    write_env_dataset(
         dataset_id,
         episodes,
-        observation_space=obs_space,
-        action_space=act_space,
+        make_env(env_id),
         env_id=env_id,
         root=root,
         metadata={
@@ -310,7 +308,6 @@ def install_shipped_dataset(recipe: str, root: str | os.PathLike | None = None) 
         },
         algorithm_name=record.get("algorithm_name"),
         description=record.get("description"),
-        force=True,
     )
     written = dataset_digest(dataset_id, root, recompute=True)
     if written != digest:

@@ -34,7 +34,13 @@ from torchrl_udac.data.episodes import Episode, episode_returns
 from torchrl_udac.data.provenance import build_environment, episodes_digest
 from torchrl_udac.data.store import dataset_exists, dataset_path, datasets_root
 
-__all__ = ["box_space", "spaces_from_env", "summarize_episodes", "write_minari_dataset"]
+__all__ = [
+    "box_space",
+    "spaces_from_env",
+    "summarize_episodes",
+    "write_env_dataset",
+    "write_minari_dataset",
+]
 
 _NAMESPACE_FILE = "namespace_metadata.json"
 
@@ -302,3 +308,44 @@ def write_minari_dataset(
         if backup is not None:
             shutil.rmtree(backup, ignore_errors=True)
     return final
+
+
+def write_env_dataset(
+    dataset_id: str,
+    episodes: Sequence[Episode],
+    env: Any,
+    *,
+    env_id: str,
+    root: str | os.PathLike | None = None,
+    metadata: Mapping[str, Any] | None = None,
+    algorithm_name: str | None = None,
+    description: str | None = None,
+) -> Path:
+    """:func:`write_minari_dataset` of episodes collected on ``env``, with ``env``'s spaces
+    (:func:`spaces_from_env`), replacing a stored dataset of the same id (``force=True``).
+
+    Args:
+        dataset_id: Minari id, ``(namespace/)name-v<version>``.
+        episodes: the episodes, in order.
+        env: the TorchRL or Gymnasium env the episodes come from (only its spaces are read).
+
+    Keyword Args:
+        env_id: registered Gymnasium id of ``env``, stored as the env spec.
+        root, metadata, algorithm_name, description: as for :func:`write_minari_dataset`.
+
+    Returns:
+        The dataset folder ``<root>/<dataset_id>``.
+    """
+    obs_space, act_space = spaces_from_env(env)
+    return write_minari_dataset(
+        dataset_id,
+        episodes,
+        observation_space=obs_space,
+        action_space=act_space,
+        env_id=env_id,
+        root=root,
+        metadata=metadata,
+        algorithm_name=algorithm_name,
+        description=description,
+        force=True,
+    )
