@@ -58,16 +58,19 @@ def quantile_huber_loss(
         >>> quantile_huber_loss(pred, torch.tensor([[-2.0]]), torch.tensor([[0.25]]))
         tensor(1.1250)
     """
-    _check_quantile_shapes(prediction, target, tau, reduction)
+    _check_quantile_arguments(prediction, target, tau, kappa, reduction)
     delta = target.unsqueeze(-2) - prediction.unsqueeze(-1)  # [..., N, K]
     weight = (tau.unsqueeze(-1) - (delta.detach() < 0).to(delta.dtype)).abs()
     loss = (weight * huber(delta, kappa) / kappa).mean(dim=(-2, -1))
     return _reduce(loss, reduction)
 
 
-def _check_quantile_shapes(prediction, target, tau, reduction) -> None:
+def _check_quantile_arguments(prediction, target, tau, kappa, reduction) -> None:
+    """The checks of both quantile Huber losses, which take the same arguments."""
     if reduction not in REDUCTIONS:
         raise ValueError(f"reduction must be one of {REDUCTIONS}, got {reduction!r}.")
+    if kappa <= 0:
+        raise ValueError(f"kappa must be positive, got {kappa}.")
     if prediction.shape != tau.shape:
         raise ValueError(
             f"prediction and tau must have the same shape [..., N], got {tuple(prediction.shape)} "
@@ -140,9 +143,7 @@ def fused_quantile_huber_loss(
         >>> bool(torch.allclose(g_fast, g_ref))
         True
     """
-    _check_quantile_shapes(prediction, target, tau, reduction)
-    if kappa <= 0:
-        raise ValueError(f"kappa must be positive, got {kappa}.")
+    _check_quantile_arguments(prediction, target, tau, kappa, reduction)
     loss = _FusedQuantileHuber.apply(prediction, target.detach(), tau.detach(), float(kappa))
     return _reduce(loss, reduction)
 
