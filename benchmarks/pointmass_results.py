@@ -58,7 +58,7 @@ from torchrl_udac.evaluation import (
     format_metric,
     results_table,
 )
-from torchrl_udac.sweep import Cell, run_cells
+from torchrl_udac.sweep import Cell, print_plan, run_cells
 
 TASK = "RiskyPointMass"
 PAPER_COLUMNS = ["mean", "median", "cvar_0.1", "violations"]
@@ -433,10 +433,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args.doc = args.doc or str(Path(args.output) / "results.md")
     runs = plan_runs(args)
     if args.dry_run:
-        for run in runs:
-            done = run.done and not args.force
-            print(f"# kept {run.output_dir}" if done else run.cell.planned(force=args.force))
-        print(f"# {len(runs)} runs", file=sys.stderr)
+        print_plan([run.cell for run in runs], force=args.force, noun="runs")
         return 0
     if not args.report_only:
         run_grid(

@@ -175,3 +175,15 @@ def test_a_two_by_two_grid_on_a_local_ray(local_ray, datasets_root, tmp_path, ca
     assert "Failed cells (2):" in printed and str(out / "td3bc/seed2/train.log") in printed
     assert "Traceback" in (out / "td3bc/seed2/train.log").read_text()
     assert "Seeds per row: TD3+BC 1 (0)." in printed
+
+
+def test_a_forced_dry_run_plans_a_fresh_start_over_a_leftover_checkpoint(tmp_path, capsys):
+    argv = ["sweep", "--methods", "td3bc", "--seeds", "0,1", "--output", str(tmp_path)]
+    cells = sweep_cells(_sweep_args(*argv[1:]))
+    cells[0].output_dir.mkdir(parents=True)
+    cells[0].checkpoint.write_bytes(b"an interrupted attempt's checkpoint")
+    capsys.readouterr()
+    assert main([*argv, "--dry-run", "--force"]) == 0  # --force starts it over: nothing is read
+    captured = capsys.readouterr()
+    assert captured.out.splitlines() == [cell.command for cell in cells]
+    assert captured.err.strip().endswith("# 2 cells")

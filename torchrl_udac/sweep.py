@@ -52,6 +52,7 @@ from torchrl_udac.sweep_grid import (  # noqa: F401  (MANAGED: offered here too)
     grid_axes,
     load_grid_file,
     plan_cells,
+    print_plan,
 )
 
 __all__ = [
@@ -61,6 +62,7 @@ __all__ = [
     "import_ray",
     "load_grid_file",
     "plan_cells",
+    "print_plan",
     "ray_init_kwargs",
     "run_cell",
     "run_cells",
@@ -366,9 +368,7 @@ def run_sweep(args: argparse.Namespace) -> int:
     """``udac sweep``; returns the exit status (1 when a cell failed)."""
     cells = sweep_cells(args)
     if args.dry_run:
-        for cell in cells:
-            print(f"# kept {cell.output_dir}" if cell.done and not args.force else cell.planned())
-        print(f"# {len(cells)} cells", file=sys.stderr)
+        print_plan(cells, force=args.force)
         return 0
     if any(not c.done or args.force for c in cells):
         try:

@@ -15,7 +15,16 @@ from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
-__all__ = ["ALIASES", "MANAGED", "Cell", "check_cells", "grid_axes", "load_grid_file", "plan_cells"]
+__all__ = [
+    "ALIASES",
+    "MANAGED",
+    "Cell",
+    "check_cells",
+    "grid_axes",
+    "load_grid_file",
+    "plan_cells",
+    "print_plan",
+]
 
 #: Plural names a grid may use for the three usual axes, and the ``udac train`` field of each.
 ALIASES = {"methods": "method", "seeds": "seed", "datasets": "dataset_id"}
@@ -200,6 +209,14 @@ class Cell:
         """The command the run starts with: ``--resume`` when it continues a checkpoint."""
         step = self.resume_step(force=force)
         return self.command if step is None else f"{self.command} --resume  # from step {step}"
+
+
+def print_plan(cells: Sequence[Cell], *, force: bool = False, noun: str = "cells") -> None:
+    """A dry run: each cell's :meth:`Cell.planned` command (``# kept <folder>`` for a finished
+    one, unless ``force`` starts it over) on stdout, then ``# <count> <noun>`` on stderr."""
+    for cell in cells:
+        print(f"# kept {cell.output_dir}" if cell.done and not force else cell.planned(force=force))
+    print(f"# {len(cells)} {noun}", file=sys.stderr)
 
 
 def plan_cells(
