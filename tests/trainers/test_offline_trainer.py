@@ -9,7 +9,7 @@ import torch
 from torchrl.record.loggers import CSVLogger
 
 from tests.trainers.trainer_helpers import tiny_buffer, tiny_dataset, tiny_trainer, tiny_udac
-from torchrl_udac.trainers import OfflineCollector, UDACStepper
+from torchrl_udac.trainers import OfflineCollector, OfflineTrainer, UDACStepper
 
 
 def _params(td_params):
@@ -157,6 +157,18 @@ def test_bad_arguments_raise_clear_errors():
         tiny_trainer(2, actor_warmup_steps=-1)
     with pytest.raises(ValueError, match=r"actor_warmup_steps \(1 \+ 2\) cannot exceed"):
         tiny_trainer(2, classifier_pretrain_steps=1, actor_warmup_steps=2)
+
+
+def test_a_given_stepper_is_checked_against_the_run():
+    _, _, loss = tiny_udac(0)
+    stepper = UDACStepper(loss, classifier_pretrain_steps=2, actor_warmup_steps=1)
+    with pytest.raises(
+        ValueError, match=r"actor_warmup_steps \(2 \+ 1\) cannot exceed total_steps \(2\)"
+    ):
+        OfflineTrainer(loss, tiny_buffer(), total_steps=2, stepper=stepper)
+    assert OfflineTrainer(loss, tiny_buffer(), total_steps=3, stepper=stepper).stepper is stepper
+    with pytest.raises(ValueError, match="critic_lr: arguments of the UDAC step"):
+        OfflineTrainer(loss, tiny_buffer(), total_steps=3, stepper=stepper, critic_lr=1e-3)
 
 
 def test_logger_receives_train_scalars(tmp_path):

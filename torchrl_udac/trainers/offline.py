@@ -19,7 +19,6 @@ states hold a NaN or an infinity is never written: the last finite checkpoint st
 
 from __future__ import annotations
 
-import inspect
 import os
 import random
 import time
@@ -95,8 +94,6 @@ _PROGRESS_INTERVAL = 10
 
 def _check_schedule(
     total_steps: int,
-    classifier_pretrain_steps: int,
-    actor_warmup_steps: int,
     *,
     log_interval: int,
     eval_interval: int,
@@ -106,11 +103,6 @@ def _check_schedule(
     """Refuses a step count or interval of :class:`OfflineTrainer` that cannot run."""
     if int(total_steps) != total_steps or total_steps < 0:
         raise ValueError(f"total_steps must be a non-negative integer, got {total_steps}.")
-    if classifier_pretrain_steps + max(actor_warmup_steps, 0) > total_steps:
-        raise ValueError(
-            f"classifier_pretrain_steps + actor_warmup_steps ({classifier_pretrain_steps} + "
-            f"{actor_warmup_steps}) cannot exceed total_steps ({total_steps})."
-        )
     for name, value in (
         ("log_interval", log_interval),
         ("eval_interval", eval_interval),
@@ -122,20 +114,31 @@ def _check_schedule(
         raise ValueError("eval_interval > 0 needs an eval_env.")
 
 
+def _check_warmup(stepper: OptimizationStepper, total_steps: int) -> None:
+    """Refuses a stepper whose steps before the actor's first update (its
+    ``classifier_pretrain_steps`` and ``actor_warmup_steps``, where it has them) exceed the run."""
+    pretrain = getattr(stepper, "classifier_pretrain_steps", 0)
+    warmup = getattr(stepper, "actor_warmup_steps", 0)
+    if pretrain + warmup > total_steps:
+        raise ValueError(
+            f"classifier_pretrain_steps + actor_warmup_steps ({pretrain} + {warmup}) cannot "
+            f"exceed total_steps ({total_steps})."
+        )
+
+
 def _gradient_step(
-    loss: UDACLoss | LossModule, stepper: OptimizationStepper | None, **step_arguments: Any
+    loss: UDACLoss | LossModule,
+    stepper: OptimizationStepper | None,
+    step_arguments: Mapping[str, Any],
 ) -> OptimizationStepper:
     """The given ``stepper``, or a :class:`UDACStepper` of ``loss`` with ``step_arguments``;
-    refuses step arguments changed from their defaults beside a given stepper, which would
-    silently not apply."""
+    refuses step arguments beside a given stepper, which would silently not apply."""
     if stepper is None:
         return UDACStepper(loss, **step_arguments)
-    defaults = inspect.signature(OfflineTrainer.__init__).parameters
-    changed = [name for name, value in step_arguments.items() if value != defaults[name].default]
-    if changed:
+    if step_arguments:
         raise ValueError(
-            f"{', '.join(changed)}: arguments of the UDAC step, which the given stepper "
-            "replaces; configure the stepper itself and leave them at their defaults."
+            f"{', '.join(step_arguments)}: arguments of the UDAC step, which the given stepper "
+            "replaces; configure the stepper itself and leave them at their defaults: unset here."
         )
     return stepper
 
@@ -153,10 +156,6 @@ class OfflineTrainer(ResumableMixin):
 
     Keyword Args:
         total_steps (int): gradient steps of the run, classifier pre-training included.
-        classifier_pretrain_steps (int): classifier-only steps first. Defaults to 0.
-        actor_warmup_steps (int): then steps without the actor's update. Defaults to 0.
-        critic_lr, behavior_lr, actor_lr, tau, clip_grad_norm, check_finite_every: see
-            :class:`UDACStepper`.
         seed (int, optional): seeds torch, NumPy and ``random`` when a run starts from step 0.
         device: where batches are moved before the step. Defaults to ``"cpu"``.
         logger (torchrl Logger, optional): receives every metric (``train/...`` every
@@ -176,12 +175,15 @@ class OfflineTrainer(ResumableMixin):
             :class:`UDACStepper` of ``loss`` (e.g. a baseline's
             :class:`~torchrl_udac.baselines.LossStepper`). It must offer ``steps_done``,
             ``last_output`` and ``state_dict()``/``load_state_dict()`` with ``"steps_done"`` and
-            ``"optimizers"`` entries, as :class:`UDACStepper` does; the UDAC step's own
-            arguments (learning rates, ``tau``, ``clip_grad_norm``,
-            ``classifier_pretrain_steps``, ``actor_warmup_steps``, ``check_finite_every``) are
-            then not used and must
-            keep their defaults (a changed one raises ``ValueError``).
+            ``"optimizers"`` entries, as :class:`UDACStepper` does. Where it has
+            ``classifier_pretrain_steps`` and ``actor_warmup_steps``, together they may not
+            exceed ``total_steps``.
         policy (module, optional): the evaluated policy. Defaults to ``loss.actor_network``.
+        **step_arguments: without a ``stepper``, the arguments of the :class:`UDACStepper`
+            built for ``loss`` (``critic_lr``, ``behavior_lr``, ``actor_lr``, ``tau``,
+            ``clip_grad_norm``, ``classifier_pretrain_steps``, ``actor_warmup_steps``,
+            ``check_finite_every``), with its defaults; beside a ``stepper`` they raise
+            ``ValueError`` (configure the stepper itself).
 
     Examples:
         >>> from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
@@ -208,14 +210,6 @@ class OfflineTrainer(ResumableMixin):
         replay_buffer: Any,
         *,
         total_steps: int,
-        classifier_pretrain_steps: int = 0,
-        actor_warmup_steps: int = 0,
-        critic_lr: float = 1e-3,
-        behavior_lr: float = 1e-3,
-        actor_lr: float = 1e-4,
-        tau: float = 0.005,
-        clip_grad_norm: float | None = None,
-        check_finite_every: int = 1,
         seed: int | None = None,
         device: str | torch.device = "cpu",
         logger: Logger | None = None,
@@ -232,11 +226,10 @@ class OfflineTrainer(ResumableMixin):
         on_evaluation: Callable[[int, EvaluationResult], None] | None = None,
         stepper: OptimizationStepper | None = None,
         policy: TensorDictModuleBase | None = None,
+        **step_arguments: Any,
     ) -> None:
         _check_schedule(
             total_steps,
-            classifier_pretrain_steps,
-            actor_warmup_steps,
             log_interval=log_interval,
             eval_interval=eval_interval,
             checkpoint_interval=checkpoint_interval,
@@ -245,18 +238,8 @@ class OfflineTrainer(ResumableMixin):
         self.loss = loss
         self.replay_buffer = replay_buffer
         self.total_steps = int(total_steps)
-        self.stepper = _gradient_step(
-            loss,
-            stepper,
-            critic_lr=critic_lr,
-            behavior_lr=behavior_lr,
-            actor_lr=actor_lr,
-            tau=tau,
-            clip_grad_norm=clip_grad_norm,
-            classifier_pretrain_steps=classifier_pretrain_steps,
-            actor_warmup_steps=actor_warmup_steps,
-            check_finite_every=check_finite_every,
-        )
+        self.stepper = _gradient_step(loss, stepper, step_arguments)
+        _check_warmup(self.stepper, self.total_steps)
         self._policy = policy
         self.device = torch.device(device)
         self.logger = logger

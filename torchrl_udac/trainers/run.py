@@ -130,9 +130,9 @@ def _check_run_folder(config: TrainConfig, main_rank: bool) -> tuple[Path, bool,
 
 def _build_method(
     config: TrainConfig, run_data: _RunData, device: torch.device
-) -> tuple[Any, dict[str, Any], dict[str, Any]]:
-    """The method's loss module (on ``device``), the ``OfflineTrainer`` arguments of its
-    gradient step and policy, and the builder's arguments the checkpoint records."""
+) -> tuple[Any, dict[str, Any]]:
+    """The method's :class:`~torchrl_udac.baselines.OfflineAlgorithm` (loss module and policy
+    on ``device``) and the builder's arguments the checkpoint records."""
     from torchrl_udac.baselines import make_method
 
     method = config.method_key
@@ -145,10 +145,9 @@ def _build_method(
         **config.builder_kwargs(),
     )
     algorithm.stepper.check_finite_every = config.check_finite_every  # baselines take it here
-    loss = algorithm.loss.to(device)
-    model_kwargs = {"method": method, **algorithm.config}
-    method_kwargs = {"stepper": algorithm.stepper, "policy": algorithm.policy.to(device)}
-    return loss, method_kwargs, model_kwargs
+    algorithm.loss.to(device)
+    algorithm.policy.to(device)
+    return algorithm, {"method": method, **algorithm.config}
 
 
 def _checkpoint_extra(run_data: _RunData, model_kwargs: dict[str, Any]) -> dict[str, Any]:
@@ -187,18 +186,17 @@ def _make_trainer(
     main_rank = parallel.is_main
     output_dir = Path(config.output_dir)
     seed_everything(config.seed)
-    loss, method_kwargs, model_kwargs = _build_method(config, run_data, device)
-    parallel.broadcast(loss)  # every rank starts from rank 0's networks
+    algorithm, model_kwargs = _build_method(config, run_data, device)
+    parallel.broadcast(algorithm.loss)  # every rank starts from rank 0's networks
     if config.overwrite and main_rank:  # the old run's files go before the new run's
         moved = set_aside(output_dir)
         if moved is not None:
             print(f"[udac] --overwrite: the previous run's files are now in {moved}")
     history_file = output_dir / "eval_history.csv"
     trainer = OfflineTrainer(
-        loss,
-        run_data.buffer,
+        **algorithm.trainer_kwargs(),  # the loss, its gradient step and the policy
+        replay_buffer=run_data.buffer,
         total_steps=config.steps,
-        **method_kwargs,
         seed=parallel.seed(config.seed),
         device=device,
         logger=_make_logger(config.logger, output_dir) if main_rank else None,
