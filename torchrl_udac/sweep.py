@@ -175,6 +175,23 @@ def _ray_cell(cell: Cell, force: bool, cwd: str) -> dict[str, Any]:
         return run_cell(cell, force=force, log=True, extra=extra)
 
 
+def _run_in_process(
+    todo: Sequence[tuple[int, Cell]], total: int, force: bool
+) -> list[tuple[Cell, str]]:
+    """Runs the numbered cells ``todo`` (of ``total``) one after the other in this process,
+    printing their output; returns the failed ones, each with its error."""
+    failures = []
+    for index, cell in todo:
+        print(f"[{index}/{total}] {cell.planned(force=force)}", flush=True)
+        try:
+            wall = run_cell(cell, force=force, log=False)["wall_time_s"]
+            print(f"[{index}/{total}] {wall:.1f} s {cell.output_dir}", flush=True)
+        except RuntimeError as err:
+            print(f"[{index}/{total}] failed: {err}", flush=True)
+            failures.append((cell, str(err)))
+    return failures
+
+
 def run_cells(
     cells: Sequence[Cell],
     *,
@@ -205,17 +222,9 @@ def run_cells(
     if not todo:
         return []
     check_cells([cell for _, cell in todo])
-    failures: list[tuple[Cell, str]] = []
     if in_process:
-        for index, cell in todo:
-            print(f"[{index}/{len(cells)}] {cell.planned(force=force)}", flush=True)
-            try:
-                wall = run_cell(cell, force=force, log=False)["wall_time_s"]
-                print(f"[{index}/{len(cells)}] {wall:.1f} s {cell.output_dir}", flush=True)
-            except RuntimeError as err:
-                print(f"[{index}/{len(cells)}] failed: {err}", flush=True)
-                failures.append((cell, str(err)))
-        return failures
+        return _run_in_process(todo, len(cells), force)
+    failures: list[tuple[Cell, str]] = []
     if cpus_per_run <= 0 or gpus_per_run < 0:
         raise ValueError(
             f"--cpus-per-run must be positive and --gpus-per-run at least 0, got {cpus_per_run} "

@@ -20,6 +20,15 @@ from torchrl_udac.baselines.stepper import LossStepper, UpdateGroup, parameters_
 __all__ = ["CQLStepper", "make_cql"]
 
 
+def _check_schedule(*, bc_steps: int, **learning_rates: float) -> None:
+    """Refuses a learning rate that is not positive or a negative or fractional ``bc_steps``."""
+    for name, value in learning_rates.items():
+        if not value > 0:
+            raise ValueError(f"{name} must be positive, got {value}.")
+    if int(bc_steps) != bc_steps or bc_steps < 0:
+        raise ValueError(f"bc_steps must be a non-negative integer, got {bc_steps}.")
+
+
 def make_cql(
     observation_dim: int,
     action_dim: int,
@@ -81,11 +90,7 @@ def make_cql(
         ('CQLLoss', ['actor', 'alpha', 'qvalue'])
     """
     config = builder_config(locals(), bc_steps=int(bc_steps))
-    for name, value in (("actor_lr", actor_lr), ("critic_lr", critic_lr), ("alpha_lr", alpha_lr)):
-        if not value > 0:
-            raise ValueError(f"{name} must be positive, got {value}.")
-    if int(bc_steps) != bc_steps or bc_steps < 0:
-        raise ValueError(f"bc_steps must be a non-negative integer, got {bc_steps}.")
+    _check_schedule(actor_lr=actor_lr, critic_lr=critic_lr, alpha_lr=alpha_lr, bc_steps=bc_steps)
     low, high = as_bounds(action_dim, action_low, action_high)
     sizes = hidden_sizes(hidden, num_layers)
     actor = make_tanh_normal_actor(observation_dim, action_dim, sizes)

@@ -91,6 +91,17 @@ def _numpy(x: torch.Tensor) -> np.ndarray:
     return x.detach().cpu().numpy()
 
 
+def _end_flags(nxt: TensorDictBase) -> tuple[np.ndarray, np.ndarray]:
+    """The flat ``(terminated, truncated)`` flags of ``td["next"]``: truncated from its
+    ``"truncated"`` entry, else from ``"done"``, and never where it terminated."""
+    terminated = _numpy(nxt.get("terminated")).reshape(-1).astype(bool)
+    if "truncated" in nxt.keys():
+        truncated = _numpy(nxt.get("truncated")).reshape(-1).astype(bool)
+    else:
+        truncated = _numpy(nxt.get("done")).reshape(-1).astype(bool) & ~terminated
+    return terminated, truncated & ~terminated
+
+
 def split_episodes(
     td: TensorDictBase,
     *,
@@ -152,12 +163,7 @@ def split_episodes(
         raise KeyError(f"Transitions carry no trajectory ids under {traj_key!r}.")
     traj = _numpy(traj).reshape(-1)
     nxt = td.get("next")
-    terminated = _numpy(nxt.get("terminated")).reshape(-1).astype(bool)
-    if "truncated" in nxt.keys():
-        truncated = _numpy(nxt.get("truncated")).reshape(-1).astype(bool)
-    else:
-        truncated = _numpy(nxt.get("done")).reshape(-1).astype(bool) & ~terminated
-    truncated = truncated & ~terminated
+    terminated, truncated = _end_flags(nxt)
     obs = _numpy(td.get("observation"))
     next_obs = _numpy(nxt.get("observation"))
     actions = _numpy(td.get("action"))

@@ -78,20 +78,7 @@ def relabel_buffer(
         >>> rb.data["next", "risky"].squeeze(-1).tolist(), rb.metadata["relabel_seed"]
         ([True, True, True], 0)
     """
-    if not isinstance(buffer, DatasetReplayBuffer):
-        raise TypeError(f"buffer must be a DatasetReplayBuffer, got {type(buffer).__name__}.")
-    td = buffer.data
-    if (
-        buffer.observation_stats is not None
-        or buffer.reward_scale != 1.0
-        or GUIDANCE_LABEL_KEY in td.keys()
-        or STEPS_KEY in td.keys()
-    ):
-        raise ValueError(
-            "relabel_buffer needs the raw dataset: load it without label_fn, with "
-            "reward_scale=1, without normalize_observations and n_steps, and pass those options to "
-            "relabel_buffer instead (the relabelling reads raw observations and rewards)."
-        )
+    td = _raw_transitions(buffer)
     device = torch.device(buffer.storage.device)
     if device.type != "cpu":
         # The labels, statistics and multi-step sums are computed on the CPU, as
@@ -129,3 +116,23 @@ def relabel_buffer(
         writer=ImmutableDatasetWriter(),
         batch_size=buffer._batch_size,
     )
+
+
+def _raw_transitions(buffer: DatasetReplayBuffer):
+    """The transitions of ``buffer``, refused unless it was loaded raw (no labels, scaling,
+    normalisation or multi-step sums), as :func:`relabel_buffer` needs them."""
+    if not isinstance(buffer, DatasetReplayBuffer):
+        raise TypeError(f"buffer must be a DatasetReplayBuffer, got {type(buffer).__name__}.")
+    td = buffer.data
+    if (
+        buffer.observation_stats is not None
+        or buffer.reward_scale != 1.0
+        or GUIDANCE_LABEL_KEY in td.keys()
+        or STEPS_KEY in td.keys()
+    ):
+        raise ValueError(
+            "relabel_buffer needs the raw dataset: load it without label_fn, with "
+            "reward_scale=1, without normalize_observations and n_steps, and pass those options to "
+            "relabel_buffer instead (the relabelling reads raw observations and rewards)."
+        )
+    return td

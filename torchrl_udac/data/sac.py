@@ -153,22 +153,37 @@ def train_sac(
             if log is not None and cfg.log_every and steps - last_log >= cfg.log_every:
                 last_log = steps
                 _log_progress(log, steps, cfg.total_steps, tracker, step.rate)
-            if (
-                learning
-                and cfg.checkpoint_every
-                and steps // cfg.checkpoint_every > (steps - n) // cfg.checkpoint_every
-                and steps < cfg.total_steps
-            ):
+            if learning and _checkpoint_due(cfg, steps, n):
                 checkpoint()
     finally:
         collector.shutdown()
     checkpoint()
+    return _finished(result, buffer, tracker, step, float(loss.log_alpha.detach().exp()), start)
+
+
+def _checkpoint_due(cfg: SACConfig, steps: int, n: int) -> bool:
+    """Whether the last ``n`` of ``steps`` crossed a multiple of ``cfg.checkpoint_every`` before
+    the end of the run (the final checkpoint is written apart)."""
+    every = cfg.checkpoint_every
+    return bool(every) and steps // every > (steps - n) // every and steps < cfg.total_steps
+
+
+def _finished(
+    result: SACResult,
+    buffer: Any,
+    tracker: _ReturnTracker,
+    step: _SACStep,
+    alpha: float,
+    start: float,
+) -> SACResult:
+    """``result`` filled in at the end of the run: the replay, the episodes' returns, the
+    updates, the wall time since ``start`` and the final entropy weight."""
     result.replay = buffer.storage[: len(buffer)]
     result.episode_returns = tracker.returns
     result.episode_end_steps = tracker.end_steps
     result.updates = step.updates
     result.wall_time = time.perf_counter() - start
-    result.alpha = float(loss.log_alpha.detach().exp())
+    result.alpha = alpha
     return result
 
 

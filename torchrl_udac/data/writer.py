@@ -213,6 +213,26 @@ def _check_written(built: Path, dataset_id: str, num_transitions: int, num_episo
         )
 
 
+def _move_into_place(built: Path, final: Path, root_path: Path) -> Path | None:
+    """Puts the complete dataset ``built`` at ``final``, replacing an old one there: by an atomic
+    exchange where the system has one (the old dataset then lies at ``built``), else by moving
+    the old one aside first and back if the move fails. Returns where the old one was set
+    aside, for removal (``None``: nowhere)."""
+    if final.exists() and exchange_paths(built, final):
+        return None
+    backup = None
+    if final.exists():  # no atomic exchange here: the old one moves aside first
+        backup = root_path / f".replaced-{uuid.uuid4().hex}"
+        os.rename(final, backup)
+    try:
+        os.rename(built, final)
+    except BaseException:
+        if backup is not None:
+            os.rename(backup, final)
+        raise
+    return backup
+
+
 def write_minari_dataset(
     dataset_id: str,
     episodes: Sequence[Episode],
@@ -291,18 +311,7 @@ def write_minari_dataset(
         _check_written(built, dataset_id, extra["num_transitions"], len(episodes))
         final.parent.mkdir(parents=True, exist_ok=True)
         _ensure_namespaces(dataset_id, staging, root_path)
-        # An exchange leaves the old dataset in the staging folder, removed below.
-        if not (final.exists() and exchange_paths(built, final)):
-            if final.exists():  # no atomic exchange here: the old one moves aside first
-                backup = root_path / f".replaced-{uuid.uuid4().hex}"
-                os.rename(final, backup)
-            try:
-                os.rename(built, final)
-            except BaseException:
-                if backup is not None:
-                    os.rename(backup, final)
-                    backup = None
-                raise
+        backup = _move_into_place(built, final, root_path)
     finally:
         shutil.rmtree(staging, ignore_errors=True)
         if backup is not None:

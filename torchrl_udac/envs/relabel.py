@@ -118,18 +118,7 @@ def relabel_rewards(
         >>> bool((out["next", "reward_original"] == 1).all())
         True
     """
-    if not isinstance(td, TensorDictBase):
-        raise TypeError(f"td must be a TensorDict, got {type(td).__name__}.")
-    keys = set(td.keys(True))
-    for key in (("next", "observation"), ("next", "reward")):
-        if key not in keys:
-            raise ValueError(f"The dataset has no {key} entry; relabelling needs it.")
-    if REWARD_ORIGINAL_KEY in keys:
-        raise ValueError(
-            "The dataset already holds ('next', 'reward_original'): it was relabelled before. "
-            "Relabel the original data, or restore ('next', 'reward') from 'reward_original' and "
-            "delete that key first."
-        )
+    keys = _check_relabel_input(td)
     rule = resolve_reward_rule(env_name, preset, level)
     reward = td.get(("next", "reward"))
     next_obs = td.get(("next", "observation"))
@@ -148,10 +137,38 @@ def relabel_rewards(
     out.set(("next", "reward"), new_reward)
     out.set(("next", "risky"), risky)
     out.set(("next", "penalty"), penalty)
-    if not rule.terminates:
-        return out
+    if rule.terminates:
+        split = split_episodes and "episode" in keys
+        _mark_terminations(td, out, outcome.terminated, split=split)
+    return out
 
-    ends = outcome.terminated.unsqueeze(-1)
+
+def _check_relabel_input(td: TensorDictBase) -> set:
+    """The keys of ``td`` (nested ones as tuples), once it is known to be a dataset
+    :func:`relabel_rewards` can relabel: a TensorDict with observations and rewards, not yet
+    relabelled."""
+    if not isinstance(td, TensorDictBase):
+        raise TypeError(f"td must be a TensorDict, got {type(td).__name__}.")
+    keys = set(td.keys(True))
+    for key in (("next", "observation"), ("next", "reward")):
+        if key not in keys:
+            raise ValueError(f"The dataset has no {key} entry; relabelling needs it.")
+    if REWARD_ORIGINAL_KEY in keys:
+        raise ValueError(
+            "The dataset already holds ('next', 'reward_original'): it was relabelled before. "
+            "Relabel the original data, or restore ('next', 'reward') from 'reward_original' and "
+            "delete that key first."
+        )
+    return keys
+
+
+def _mark_terminations(
+    td: TensorDictBase, out: TensorDictBase, terminated_now: torch.Tensor, *, split: bool
+) -> None:
+    """Writes into ``out`` the terminations of a terminating rule (``terminated_now``, ``[*B]``)
+    on top of ``td``'s, the originals kept, and with ``split`` the episodes cut after each new
+    termination."""
+    ends = terminated_now.unsqueeze(-1)
     terminated = td.get(("next", "terminated"), None)
     terminated = torch.zeros_like(ends) if terminated is None else terminated.to(torch.bool)
     done = td.get(("next", "done"), None)
@@ -164,13 +181,12 @@ def relabel_rewards(
     out.set(("next", "terminated"), terminated | ends.reshape(terminated.shape))
     new_done = done | ends.reshape(done.shape)
     out.set(("next", "done"), new_done)
-    if split_episodes and "episode" in keys:
+    if split:
         if td.batch_dims != 1:
             raise ValueError(
                 f"Splitting episodes needs a flat dataset (one batch dimension), got batch size "
-                f"{tuple(batch)}; flatten it first or pass split_episodes=False."
+                f"{tuple(td.batch_size)}; flatten it first or pass split_episodes=False."
             )
         episode = td.get("episode")
         out.set(EPISODE_ORIGINAL_KEY, episode)
         out.set("episode", split_episode_ids(episode, new_done).to(episode.dtype))
-    return out

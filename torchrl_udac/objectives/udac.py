@@ -188,14 +188,18 @@ class UDACLoss(TorchRLConventions, LossModule):
             perturbation_penalty=perturbation_penalty,
             reduction=reduction,
         )
-        # The targets live in the critic loss; expose them for SoftUpdate(self, ...).
+        self._expose_parameters()
+        self._has_update_associated = self.critic_loss._has_update_associated
+        self.reduction = check_reduction(reduction)
+
+    def _expose_parameters(self) -> None:
+        """The parameters and targets live in the critic loss; they are exposed here too, under
+        the same names, for ``SoftUpdate(self, ...)``."""
         for name in ("actor_network", "qvalue_network"):
             setattr(self, f"{name}_params", getattr(self.critic_loss, f"{name}_params"))
             setattr(
                 self, f"target_{name}_params", self.critic_loss._modules[f"target_{name}_params"]
             )
-        self._has_update_associated = self.critic_loss._has_update_associated
-        self.reduction = check_reduction(reduction)
 
     @property
     def actor_network(self) -> PerturbationActor:
