@@ -26,7 +26,8 @@ from torchrl.data import TensorStorage
 from torchrl.data.replay_buffers.samplers import RandomSampler, Sampler
 from torchrl.data.replay_buffers.writers import ImmutableDatasetWriter
 
-from torchrl_udac.data.minari import DatasetReplayBuffer, LabelFn, prepare_transitions_
+from torchrl_udac.data.prepare import LabelFn, prepare_transitions_
+from torchrl_udac.data.replay import DatasetReplayBuffer
 
 __all__ = [
     "d4rl_arrays_to_tensordict",

@@ -15,8 +15,9 @@ from torchrl.data import TensorStorage
 from torchrl.data.replay_buffers.writers import ImmutableDatasetWriter
 
 from torchrl_udac.data.labels import GUIDANCE_LABEL_KEY
-from torchrl_udac.data.minari import DatasetReplayBuffer, LabelFn, prepare_transitions_
 from torchrl_udac.data.multistep import STEPS_KEY
+from torchrl_udac.data.prepare import LabelFn, prepare_transitions_
+from torchrl_udac.data.replay import DatasetReplayBuffer
 from torchrl_udac.envs import RewardRule, relabel_rewards, reward_level
 
 __all__ = ["relabel_buffer"]
