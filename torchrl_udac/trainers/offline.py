@@ -138,7 +138,7 @@ def _gradient_step(
     if step_arguments:
         raise ValueError(
             f"{', '.join(step_arguments)}: arguments of the UDAC step, which the given stepper "
-            "replaces; configure the stepper itself and leave them at their defaults: unset here."
+            "replaces; configure the stepper itself and leave them at their defaults (not passed)."
         )
     return stepper
 
