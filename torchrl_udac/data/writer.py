@@ -34,7 +34,13 @@ from torchrl_udac.data.episodes import Episode, episode_returns
 from torchrl_udac.data.provenance import build_environment, episodes_digest
 from torchrl_udac.data.store import dataset_exists, dataset_path, datasets_root
 
-__all__ = ["box_space", "spaces_from_env", "summarize_episodes", "write_minari_dataset"]
+__all__ = [
+    "box_space",
+    "spaces_from_env",
+    "summarize_episodes",
+    "write_env_dataset",
+    "write_minari_dataset",
+]
 
 _NAMESPACE_FILE = "namespace_metadata.json"
 
@@ -207,6 +213,26 @@ def _check_written(built: Path, dataset_id: str, num_transitions: int, num_episo
         )
 
 
+def _move_into_place(built: Path, final: Path, root_path: Path) -> Path | None:
+    """Puts the complete dataset ``built`` at ``final``, replacing an old one there: by an atomic
+    exchange where the system has one (the old dataset then lies at ``built``), else by moving
+    the old one aside first and back if the move fails. Returns where the old one was set
+    aside, for removal (``None``: nowhere)."""
+    if final.exists() and exchange_paths(built, final):
+        return None
+    backup = None
+    if final.exists():  # no atomic exchange here: the old one moves aside first
+        backup = root_path / f".replaced-{uuid.uuid4().hex}"
+        os.rename(final, backup)
+    try:
+        os.rename(built, final)
+    except BaseException:
+        if backup is not None:
+            os.rename(backup, final)
+        raise
+    return backup
+
+
 def write_minari_dataset(
     dataset_id: str,
     episodes: Sequence[Episode],
@@ -285,20 +311,50 @@ def write_minari_dataset(
         _check_written(built, dataset_id, extra["num_transitions"], len(episodes))
         final.parent.mkdir(parents=True, exist_ok=True)
         _ensure_namespaces(dataset_id, staging, root_path)
-        # An exchange leaves the old dataset in the staging folder, removed below.
-        if not (final.exists() and exchange_paths(built, final)):
-            if final.exists():  # no atomic exchange here: the old one moves aside first
-                backup = root_path / f".replaced-{uuid.uuid4().hex}"
-                os.rename(final, backup)
-            try:
-                os.rename(built, final)
-            except BaseException:
-                if backup is not None:
-                    os.rename(backup, final)
-                    backup = None
-                raise
+        backup = _move_into_place(built, final, root_path)
     finally:
         shutil.rmtree(staging, ignore_errors=True)
         if backup is not None:
             shutil.rmtree(backup, ignore_errors=True)
     return final
+
+
+def write_env_dataset(
+    dataset_id: str,
+    episodes: Sequence[Episode],
+    env: Any,
+    *,
+    env_id: str,
+    root: str | os.PathLike | None = None,
+    metadata: Mapping[str, Any] | None = None,
+    algorithm_name: str | None = None,
+    description: str | None = None,
+) -> Path:
+    """:func:`write_minari_dataset` of episodes collected on ``env``, with ``env``'s spaces
+    (:func:`spaces_from_env`), replacing a stored dataset of the same id (``force=True``).
+
+    Args:
+        dataset_id: Minari id, ``(namespace/)name-v<version>``.
+        episodes: the episodes, in order.
+        env: the TorchRL or Gymnasium env the episodes come from (only its spaces are read).
+
+    Keyword Args:
+        env_id: registered Gymnasium id of ``env``, stored as the env spec.
+        root, metadata, algorithm_name, description: as for :func:`write_minari_dataset`.
+
+    Returns:
+        The dataset folder ``<root>/<dataset_id>``.
+    """
+    obs_space, act_space = spaces_from_env(env)
+    return write_minari_dataset(
+        dataset_id,
+        episodes,
+        observation_space=obs_space,
+        action_space=act_space,
+        env_id=env_id,
+        root=root,
+        metadata=metadata,
+        algorithm_name=algorithm_name,
+        description=description,
+        force=True,
+    )
