@@ -60,11 +60,15 @@ from torchrl_udac.evaluation import (
     results_table,
 )
 from torchrl_udac.sweep import Cell, print_plan, run_cells
+from torchrl_udac.trainers.presets import preset_config
 
 TASK = "RiskyPointMass"
 PAPER_COLUMNS = ["mean", "median", "cvar_0.1", "violations"]
 COLUMNS = [*PAPER_COLUMNS, "duration"]
-DEFAULT_LAM = 0.25  # ``udac train --lam`` default
+#: Every run starts from UDAC as published (``udac train --preset published``), whose lambda is
+#: this one; ``--train-args`` may override any of its flags.
+PRESET = "published"
+DEFAULT_LAM = preset_config(PRESET).lam
 #: The last generated line of the report; what follows it is kept on regeneration.
 HAND_WRITTEN = "<!-- Generated above by benchmarks/pointmass_results.py; written by hand below. -->"
 
@@ -168,7 +172,7 @@ def plan_runs(args: argparse.Namespace) -> list[Run]:
         udac = method.startswith("udac")
         for seed in args.seeds:
             folder = out / method / f"seed{seed}"
-            argv = ["train", "--method", method, "--seed", str(seed)]
+            argv = ["train", "--method", method, "--seed", str(seed), "--preset", PRESET]
             if udac and method != "udac-noguidance":  # that variant samples without guidance
                 argv += ["--guidance-scale", f"{args.guidance_scale:g}"]
             argv += [*common, "--output-dir", str(folder)]
@@ -181,7 +185,8 @@ def plan_runs(args: argparse.Namespace) -> list[Run]:
                 continue  # the main UDAC run of this seed is the lambda = 0.25 point
             folder = out / "lambda" / f"lam{lam_label(lam)}" / f"seed{seed}"
             argv = [
-                "train", "--method", "udac", "--seed", str(seed), "--lam", f"{lam:g}",
+                "train", "--method", "udac", "--seed", str(seed), "--preset", PRESET,
+                "--lam", f"{lam:g}",
                 "--name", f"UDAC (lambda={lam:g})", "--guidance-scale", f"{args.guidance_scale:g}",
                 *common, "--output-dir", str(folder),
             ]  # fmt: skip

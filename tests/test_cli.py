@@ -33,7 +33,6 @@ from torchrl_udac.data import (
 )
 from torchrl_udac.envs import RISKY_POINTMASS_ID, make_env
 from torchrl_udac.trainers import CheckpointError
-from torchrl_udac.trainers.presets import preset_values
 
 TINY = [
     "--steps", "4", "--batch-size", "16", "--hidden", "8", "--diffusion-steps", "2",
@@ -55,9 +54,13 @@ def test_every_config_field_is_a_flag():
     args = parser.parse_args(["train"])
     assert {f for f in vars(args)} >= set(TrainConfig.__dataclass_fields__)
     # the flags' defaults: the dataclass's, with the default preset's settings over them
-    expected = {f.name: f.default for f in fields(TrainConfig)} | preset_values()
+    preset = {
+        "preset": "default", "steps": 10_000, "n_step": 10, "perturbation_penalty": 0.01,
+        "lam": 1.0, "actor_lr": 3e-4, "diffusion_steps": 3, "guidance_scale": 0.0, "label": "none",
+    }  # fmt: skip
+    expected = {f.name: f.default for f in fields(TrainConfig)} | preset
     assert {name: getattr(args, name) for name in expected} == expected
-    assert args.steps != DEFAULT_STEPS and args.lam == 1.0 and args.distortion == "cvar"
+    assert args.steps != DEFAULT_STEPS and args.distortion == "cvar"
     args = parser.parse_args(
         ["train", "--lam", "0.5", "--distortion", "wang", "--no-plots", "--dataset-id", "a/b-v0"]
     )
@@ -81,7 +84,7 @@ def test_actor_flags_reach_the_actor_loss():
     from torchrl_udac.trainers import make_udac
 
     flags = ["train", "--estimator", "weights", "--critic-reduction", "first"]
-    flags += ["--perturbation-penalty", "0.01"]
+    flags += ["--perturbation-penalty", "0.02"]
     args = build_parser().parse_args(flags)
     config = TrainConfig(
         estimator=args.estimator,
@@ -93,7 +96,7 @@ def test_actor_flags_reach_the_actor_loss():
     _, _, loss = make_udac(4, 2, **config.model_kwargs())
     objective = loss.actor_objective
     assert (objective.estimator, objective.critic_reduction) == ("weights", "first")
-    assert objective.perturbation_penalty == 0.01
+    assert objective.perturbation_penalty == 0.02
     _, _, loss = make_udac(4, 2, **TrainConfig(hidden=8, critic_hidden=8).model_kwargs())
     objective = loss.actor_objective
     assert (objective.estimator, objective.critic_reduction) == ("sample", "min")

@@ -74,19 +74,14 @@ _REEXPORTED = (
 
 
 def _add_config_flags(parser: argparse.ArgumentParser, preset: str, method: str) -> None:
-    parser.add_argument(
-        "--preset",
-        choices=sorted(PRESETS),
-        default=preset,
-        help=f"default: {DEFAULT_PRESET} (the flags' defaults below; any flag overrides its "
-        f"preset). {describe_presets()}",
-    )
+    presets = describe_presets().replace("%", "%%")  # argparse formats help with %
+    preset_help = f"(the other flags' defaults; any flag overrides its preset) {presets}"
     add_dataclass_flags(
         parser,
         TrainConfig,
-        choices=CONFIG_FLAG_CHOICES,
-        help=CONFIG_FLAG_HELP,
-        defaults=preset_values(preset, method),
+        choices={**CONFIG_FLAG_CHOICES, "preset": tuple(sorted(PRESETS))},
+        help={**CONFIG_FLAG_HELP, "preset": preset_help},
+        defaults={"preset": preset, **preset_values(preset, method)},
     )
 
 
@@ -282,7 +277,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return _collect(args)
     if args.command == "train":
         values = {f.name: getattr(args, f.name) for f in fields(TrainConfig)}
-        print(f"[train] preset {args.preset} (udac train --help lists it)", file=sys.stderr)
+        print(f"[train] preset {args.preset} (`udac train --help` lists it)", file=sys.stderr)
         _train(TrainConfig(**values))
         return 0
     if args.command == "evaluate":

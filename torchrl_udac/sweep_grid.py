@@ -36,8 +36,7 @@ def _train_fields() -> dict[str, str]:
     """The ``udac train`` settings a grid may set, and the type of each."""
     from torchrl_udac.trainers import TrainConfig
 
-    known = {f.name: str(f.type) for f in fields(TrainConfig) if f.name not in MANAGED}
-    return {**known, "preset": "str"}
+    return {f.name: str(f.type) for f in fields(TrainConfig) if f.name not in MANAGED}
 
 
 def _field_name(key: str) -> str:

@@ -9,8 +9,8 @@ from dataclasses import asdict, fields
 import pytest
 
 from torchrl_udac.cli import build_parser, train_config
-from torchrl_udac.sweep_grid import grid_axes
-from torchrl_udac.trainers import TrainConfig
+from torchrl_udac.sweep_grid import grid_axes, plan_cells
+from torchrl_udac.trainers import CheckpointError, TrainConfig
 from torchrl_udac.trainers.presets import (
     DEFAULT_PRESET,
     PRESETS,
@@ -25,7 +25,7 @@ PLAIN = {f.name: f.default for f in fields(TrainConfig)}
 def test_published_is_the_library_defaults_with_guidance_and_the_prior_budget():
     config = asdict(train_config(["train", "--preset", "published"]))
     changed = {name: value for name, value in config.items() if PLAIN[name] != value}
-    assert changed == {"steps": 10_000, "guidance_scale": 1.0}
+    assert changed == {"preset": "published", "steps": 10_000, "guidance_scale": 1.0}
     assert config["lam"] == 0.25 and config["n_step"] == 1 and config["perturbation_penalty"] == 0
 
 
@@ -34,7 +34,8 @@ def test_the_default_preset_is_what_udac_train_runs():
     config = train_config(["train"])
     assert config == train_config(["train", "--preset", "default"]) == preset_config()
     assert (config.n_step, config.perturbation_penalty, config.lam) == (10, 0.01, 1.0)
-    assert config.steps == PRESETS["default"].common["steps"]
+    assert (config.actor_lr, config.diffusion_steps, config.guidance_scale) == (3e-4, 3, 0.0)
+    assert (config.label, config.steps, config.preset) == ("none", 10_000, "default")
 
 
 def test_every_flag_overrides_its_preset():
@@ -88,6 +89,24 @@ def test_a_preset_names_only_config_fields():
         Preset(summary="x", udac={"lamda": 1.0})
 
 
-def test_a_sweep_grid_may_set_the_preset():
+def test_a_sweep_grid_may_set_the_preset(tmp_path):
     axes, fixed = grid_axes({"preset": ["published", "default"], "steps": 10})
-    assert axes["preset"] == ["published", "default"] and fixed == {"steps": "10"}
+    cells = plan_cells(axes, fixed, tmp_path)
+    configs = {cell.values["preset"]: train_config(cell.argv) for cell in cells}
+    assert (configs["published"].lam, configs["published"].n_step) == (0.25, 1)
+    assert (configs["default"].lam, configs["default"].n_step) == (1.0, 10)
+    assert configs["published"].steps == configs["default"].steps == 10
+
+
+def test_the_run_records_its_preset_and_resume_names_it(tmp_path):
+    from torchrl_udac.trainers.resume import _check_resumable
+
+    saved = asdict(preset_config("published"))
+    with pytest.raises(
+        CheckpointError, match="--preset 'default' \\(the checkpoint's: 'published'\\)"
+    ):
+        _check_resumable(tmp_path / "checkpoint.pt", saved, 5, preset_config("default"))
+    older = {k: v for k, v in saved.items() if k != "preset"}  # before presets were recorded
+    _check_resumable(tmp_path / "checkpoint.pt", older, 5, preset_config("published"))
+    with pytest.raises(ValueError, match="--preset must be one of"):
+        TrainConfig(preset="paper").validate()

@@ -41,6 +41,10 @@ class TrainConfig:
     """Configuration of ``udac train``; every field is a command-line flag (``--field-name``).
 
     Attributes:
+        preset: the ``udac train --preset`` whose settings the other fields started from, as
+            a record (:func:`~torchrl_udac.trainers.presets.preset_config` and the command line
+            set it with them; setting it alone changes no other field). ``None``: no preset,
+            the library's defaults as given.
         recipe: dataset recipe built (or reused) when ``dataset_id`` is not given.
         dataset_id: a stored Minari dataset to train on instead of the recipe's.
         dataset_budget: the recipe's budget (``None``: the benchmark's).
@@ -144,6 +148,7 @@ class TrainConfig:
         plots: write the figures.
     """
 
+    preset: str | None = None
     recipe: str = "riskypointmass"
     dataset_id: str | None = None
     dataset_budget: int | None = None
@@ -230,7 +235,10 @@ class TrainConfig:
         written, so a wrong flag costs no collection time and leaves no run folder.
         """
         from torchrl_udac.baselines import is_baseline
+        from torchrl_udac.trainers.presets import PRESETS
 
+        if self.preset is not None and self.preset not in PRESETS:
+            raise ValueError(f"--preset must be one of {sorted(PRESETS)}, got {self.preset!r}.")
         _check_names(self)
         _check_numbers(self)
         if self.dataset_source not in _DATASET_SOURCES:

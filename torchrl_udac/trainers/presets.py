@@ -17,7 +17,14 @@ from typing import Any
 
 from torchrl_udac.trainers.config import TrainConfig
 
-__all__ = ["DEFAULT_PRESET", "PRESETS", "Preset", "preset_config", "preset_values"]
+__all__ = [
+    "DEFAULT_PRESET",
+    "PRESETS",
+    "Preset",
+    "describe_presets",
+    "preset_config",
+    "preset_values",
+]
 
 
 @dataclass(frozen=True)
@@ -40,7 +47,7 @@ class Preset:
 
     def __post_init__(self) -> None:
         known = {f.name for f in fields(TrainConfig)}
-        unknown = (set(self.common) | set(self.udac) | set(self.reasons)) - known
+        unknown = (set(self.common) | set(self.udac) | set(self.reasons)) - (known - {"preset"})
         if unknown:
             raise TypeError(f"Preset settings {sorted(unknown)} are not TrainConfig fields.")
 
@@ -55,24 +62,27 @@ _PUBLISHED = Preset(
 )
 
 #: The configuration chosen on held-out training seeds (5 and 6) of the shipped Risky PointMass
-#: build; docs/experiments/presets.md has the runs behind each choice.
+#: build; docs/experiments/presets.md has the runs behind it.
 _DEFAULT = Preset(
     summary=(
         "the configuration chosen on held-out training seeds of the shipped Risky PointMass "
-        "data; it departs from the paper where the runs showed it helps"
+        "data, within 15 minutes on a 2-core CPU; it departs from the paper as follows"
     ),
-    common={"steps": 7_000},
+    common={"steps": 10_000},
     udac={
-        "guidance_scale": 1.0,
         "n_step": 10,
         "perturbation_penalty": 0.01,
         "lam": 1.0,
+        "actor_lr": 3e-4,
+        "diffusion_steps": 3,
+        "guidance_scale": 0.0,
+        "label": "none",
     },
     reasons={
         "n_step": (
             "10-step critic targets carry the penalty of a crossing of the disc back to the "
-            "states that lead there within the budget; with one-step targets the policy stays "
-            "in the data's corner past the goal"
+            "states that lead there; with one-step targets the policy stays in the data's "
+            "corner past the goal"
         ),
         "perturbation_penalty": (
             "a penalty on the perturbation's pre-tanh output keeps it off the bound, where its "
@@ -82,7 +92,17 @@ _DEFAULT = Preset(
             "lambda 1 (the paper: 0.25) lets the actor's correction move the behaviour's "
             "actions out of the corners where the data pushes into the walls"
         ),
-        "steps": "the budget that keeps the job within 15 minutes on a 2-core CPU",
+        "actor_lr": (
+            "3e-4 (the paper: 1e-4): the actor leaves the data's corner within about 5 000 "
+            "steps instead of 10 000 to 15 000"
+        ),
+        "diffusion_steps": "3 reverse steps (the paper: 5) make each update about 20% cheaper",
+        "guidance_scale": (
+            "no classifier guidance (with --label none, no classifier): about 20% cheaper "
+            "again, and the held-out seeds met the paper's row without it"
+        ),
+        "label": "no guidance labels, so no classifier to train",
+        "steps": "10 000 steps, the prior work's budget, fit 15 minutes at these costs",
     },
 )
 
@@ -134,6 +154,7 @@ def preset_config(name: str = DEFAULT_PRESET, **overrides: Any) -> TrainConfig:
         1
     """
     values = preset_values(name, overrides.get("method", TrainConfig.method))
+    values["preset"] = name
     values.update(overrides)
     return TrainConfig(**values)
 
@@ -144,7 +165,7 @@ def describe_presets() -> str:
     lines = []
     for name, preset in PRESETS.items():
         settings = {**preset.common, **preset.udac}
-        shown = ", ".join(f"--{key.replace('_', '-')} {value:g}" for key, value in settings.items())
+        shown = ", ".join(f"--{key.replace('_', '-')} {value}" for key, value in settings.items())
         lines.append(f"{name}: {preset.summary} ({shown})")
         for key, why in preset.reasons.items():
             lines.append(f"  --{key.replace('_', '-')}: {why}")

@@ -23,8 +23,8 @@ def _check_resumable(
 
     differ = []
     for field in fields(TrainConfig):
-        if field.name in RESUMABLE_SETTINGS:
-            continue
+        if field.name in RESUMABLE_SETTINGS or (field.name == "preset" and field.name not in saved):
+            continue  # a checkpoint older than presets: its settings are compared one by one
         before = saved.get(field.name, field.default)  # a setting newer than the checkpoint
         now = getattr(config, field.name)
         if field.name == "method":
