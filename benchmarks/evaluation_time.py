@@ -1,7 +1,8 @@
 """Wall time of the final 100-episode Risky PointMass evaluation, as ``udac train`` runs it.
 
-The policy is UDAC's default policy (``udac train``'s model: CVaR(0.1), lambda 0.25, 5 diffusion
-steps, 3 x 256 networks), untrained unless ``--checkpoint`` names a ``udac train`` checkpoint.
+The policy is the model of ``udac train``'s default preset (CVaR(0.1), lambda 1, 3 diffusion
+steps without guidance, 3 x 256 networks; :func:`~torchrl_udac.trainers.presets.preset_config`),
+untrained unless ``--checkpoint`` names a ``udac train`` checkpoint.
 An untrained policy rarely reaches the goal, so most of its episodes run to the 100-step
 time-out: the slowest case. The evaluation environment is the run's
 (:func:`~torchrl_udac.evaluation.make_evaluation_env`): by default all episodes in one
@@ -27,10 +28,10 @@ import numpy as np
 import torch
 from torchrl.envs import SerialEnv
 
-from torchrl_udac.cli import TrainConfig, load_trained
 from torchrl_udac.envs import RISKY_POINTMASS_ID, make_env
 from torchrl_udac.evaluation import evaluate_policy, make_evaluation_env
-from torchrl_udac.trainers import make_udac, seed_everything
+from torchrl_udac.trainers import TrainConfig, load_trained, make_udac, seed_everything
+from torchrl_udac.trainers.presets import preset_config
 
 
 def _policy(checkpoint: str | None):
@@ -39,7 +40,7 @@ def _policy(checkpoint: str | None):
         return policy
     seed_everything(0)
     low, high = torch.full((2,), -0.1), torch.full((2,), 0.1)
-    policy, _, _ = make_udac(4, 2, low, high, **TrainConfig().model_kwargs())
+    policy, _, _ = make_udac(4, 2, low, high, **preset_config().model_kwargs())
     return policy
 
 

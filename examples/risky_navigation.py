@@ -16,7 +16,7 @@ draws the evaluation paths.
 
 Every field of :class:`Config` is a flag (``--field-name``). Budget: on a 2-core CPU a default
 step (batch 256, 256-wide networks) takes about 0.2 s; the PointMass dataset ships with the
-package (a local rebuild, 10 900 SAC steps, takes a few minutes). The Ant's full dataset (1 000 800 steps) takes hours: pass a
+package (a local rebuild, 10 900 SAC steps, took 59 minutes on a shared 2-core CPU). The Ant's full dataset (1 000 800 steps) takes hours: pass a
 smaller ``--dataset-budget`` (a multiple of 200 after 1 000 warm-up steps) for a first run.
 """
 

@@ -26,19 +26,20 @@ __all__ = [
     "TrainConfig",
 ]
 
-#: Default gradient steps of ``udac train``. The prior work trains 10 000 steps of batch 256 on
-#: Risky PointMass. A default UDAC step (twin IQN critics of width 64 with 32 x 32 quantile pairs,
-#: a 5-step diffusion chain sampled twice, batch 256) runs at about 14 steps/s on the idle 2-core
-#: CPU (``benchmarks/update_throughput.py``) and at 4 to 7 steps/s on one thread beside other
-#: runs; building the dataset (10 900 SAC steps) takes a few minutes. 2 000 steps keep building,
-#: training and evaluating within about 15 minutes on a shared machine; pass ``--steps 10000`` for
-#: the prior work's budget (25 to 40 minutes on one thread).
+#: Gradient steps of a :class:`TrainConfig` built in Python without a preset (a short budget for
+#: trying a setting). ``udac train`` takes its steps from its preset
+#: (:mod:`~torchrl_udac.trainers.presets`: 10 000, the prior work's Risky PointMass budget, in
+#: both ``default`` and ``published``).
 DEFAULT_STEPS = 2000
 
 
 @dataclass
 class TrainConfig:
     """Configuration of ``udac train``; every field is a command-line flag (``--field-name``).
+
+    The defaults below are the library's, the paper's UDAC at a short budget; ``udac train``
+    starts from a preset instead (``--preset``, :func:`~torchrl_udac.trainers.presets.preset_config`
+    from Python), which changes some of them, and "the default" below means this class's.
 
     Attributes:
         preset: the ``udac train --preset`` whose settings the other fields started from, as
@@ -403,10 +404,8 @@ CONFIG_FLAG_HELP: dict[str, str] = {
         "table names such as UDAC or TD3+BC are accepted)"
     ),
     "threads": "(torch threads for the run; 0 or none: the current count)",
-    "steps": (
-        "(fewer than the prior work's 10 000: this keeps the job, dataset build "
-        "included, within about 15 minutes on a shared 2-core CPU)"
-    ),
+    "steps": "(gradient steps, the classifier's pre-training included)",
+    "distortion_params": "(empty: the distortion's default parameters, CVaR alpha 0.1)",
     "resume": (
         "(continue the run in --output-dir; every setting must be the checkpoint's "
         f"except {', '.join(_flag(n) for n in RESUMABLE_SETTINGS)}, and the dataset's "
