@@ -34,8 +34,8 @@ from torchrl_udac.data import (
 from torchrl_udac.envs import RISKY_POINTMASS_ID, make_env
 from torchrl_udac.trainers import CheckpointError
 
-TINY = [
-    "--steps", "4", "--batch-size", "16", "--hidden", "8", "--diffusion-steps", "2",
+TINY = [  # the library's defaults (no preset), with tiny networks and budgets
+    "--preset", "none", "--steps", "4", "--batch-size", "16", "--hidden", "8", "--diffusion-steps", "2",
     "--num-quantiles", "4", "--num-tau-samples", "4", "--eval-episodes", "2",
     "--eval-interval", "2", "--eval-interval-episodes", "1", "--checkpoint-interval", "2",
     "--classifier-pretrain-steps", "1", "--log-interval", "1", "--no-progress",

@@ -39,8 +39,8 @@ from torchrl_udac.trainers import (
 )
 from torchrl_udac.trainers.guards import check_due
 
-TINY = [
-    "--steps", "4", "--batch-size", "16", "--hidden", "8", "--diffusion-steps", "2",
+TINY = [  # the library's defaults (no preset), with tiny networks and budgets
+    "--preset", "none", "--steps", "4", "--batch-size", "16", "--hidden", "8", "--diffusion-steps", "2",
     "--num-quantiles", "4", "--num-tau-samples", "4", "--eval-episodes", "2",
     "--eval-interval", "0", "--checkpoint-interval", "2", "--classifier-pretrain-steps", "1",
     "--log-interval", "1", "--no-progress", "--no-plots", "--dataset-budget", str(BUDGET),

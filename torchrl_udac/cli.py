@@ -75,17 +75,20 @@ _REEXPORTED = (
 
 def _add_config_flags(parser: argparse.ArgumentParser, preset: str, method: str) -> None:
     presets = describe_presets().replace("%", "%%")  # argparse formats help with %
-    preset_help = f"(the other flags' defaults; any flag overrides its preset) {presets}"
+    preset_help = (
+        "(the other flags' defaults; any flag overrides its preset; none: the library's "
+        f"defaults, TrainConfig's) {presets}"
+    )
     add_dataclass_flags(
         parser,
         TrainConfig,
-        choices={**CONFIG_FLAG_CHOICES, "preset": tuple(sorted(PRESETS))},
+        choices={**CONFIG_FLAG_CHOICES, "preset": (*sorted(PRESETS), None)},
         help={**CONFIG_FLAG_HELP, "preset": preset_help},
         defaults={"preset": preset, **preset_values(preset, method)},
     )
 
 
-def _named_preset(argv: Sequence[str]) -> tuple[str, str]:
+def _named_preset(argv: Sequence[str]) -> tuple[str | None, str]:
     """The preset and the method a ``udac train`` command line names: the defaults of its
     other flags depend on them. A name the parser refuses gives the default here."""
     from torchrl_udac.baselines import canonical_method
@@ -96,7 +99,9 @@ def _named_preset(argv: Sequence[str]) -> tuple[str, str]:
     first.add_argument("--preset", default=DEFAULT_PRESET)
     first.add_argument("--method", default=TrainConfig.method)
     named, _ = first.parse_known_args(list(argv[1:]))
-    preset = named.preset if named.preset in PRESETS else DEFAULT_PRESET
+    preset = optional(str)(named.preset)
+    if preset is not None and preset not in PRESETS:
+        preset = DEFAULT_PRESET
     try:
         method = canonical_method(named.method)
     except ValueError:  # refused by the config's validation, with the list of methods
@@ -121,7 +126,7 @@ def train_config(argv: Sequence[str]) -> TrainConfig:
 
 
 def build_parser(
-    preset: str = DEFAULT_PRESET, method: str = TrainConfig.method
+    preset: str | None = DEFAULT_PRESET, method: str = TrainConfig.method
 ) -> argparse.ArgumentParser:
     """The ``udac`` argument parser; the defaults of ``udac train``'s flags are those of
     ``preset`` for ``method`` (see :mod:`torchrl_udac.trainers.presets`).
@@ -132,6 +137,8 @@ def build_parser(
         (5, None, 1.0)
         >>> build_parser("published").parse_args(["train"]).lam
         0.25
+        >>> build_parser(None).parse_args(["train"]).steps  # --preset none: TrainConfig's
+        2000
     """
     parser = argparse.ArgumentParser(prog="udac", description=__doc__.split("\n\n")[0])
     sub = parser.add_subparsers(dest="command", required=True)

@@ -61,8 +61,8 @@ _PUBLISHED = Preset(
     udac={"guidance_scale": 1.0},
 )
 
-#: The configuration chosen on held-out training seeds (5 and 6) of the shipped Risky PointMass
-#: build; docs/experiments/presets.md has the runs behind it.
+#: The configuration chosen on a held-out training seed (5; seed 6 in part) of the shipped Risky
+#: PointMass build, never on the reported seeds 0-4; docs/experiments/presets.md has the runs.
 _DEFAULT = Preset(
     summary=(
         "the configuration chosen on held-out training seeds of the shipped Risky PointMass "
@@ -93,13 +93,13 @@ _DEFAULT = Preset(
             "actions out of the corners where the data pushes into the walls"
         ),
         "actor_lr": (
-            "3e-4 (the paper: 1e-4): the actor leaves the data's corner within about 5 000 "
-            "steps instead of 10 000 to 15 000"
+            "3e-4 (the paper: 1e-4): on the held-out seeds the actor left the data's corner "
+            "within 3 000 to 5 000 steps"
         ),
         "diffusion_steps": "3 reverse steps (the paper: 5) make each update about 20% cheaper",
         "guidance_scale": (
             "no classifier guidance (with --label none, no classifier): about 20% cheaper "
-            "again, and the held-out seeds met the paper's row without it"
+            "again; without it the held-out seed still left the corner sooner than with it"
         ),
         "label": "no guidance labels, so no classifier to train",
         "steps": "10 000 steps, the prior work's budget, fit 15 minutes at these costs",
@@ -119,15 +119,18 @@ def _preset(name: str) -> Preset:
     return PRESETS[name]
 
 
-def preset_values(name: str = DEFAULT_PRESET, method: str = "udac") -> dict[str, Any]:
+def preset_values(name: str | None = DEFAULT_PRESET, method: str = "udac") -> dict[str, Any]:
     """The settings the preset ``name`` gives a run of ``method``: its common settings, and its
-    UDAC settings when ``method`` is one of the UDAC methods.
+    UDAC settings when ``method`` is one of the UDAC methods. ``None`` (``udac train --preset
+    none``) is no preset: none, the library's defaults as they are.
 
     Examples:
         >>> preset_values("published")
         {'steps': 10000, 'guidance_scale': 1.0}
         >>> preset_values("published", method="iql")
         {'steps': 10000}
+        >>> preset_values(None)
+        {}
         >>> preset_values("paper")
         Traceback (most recent call last):
         ...
@@ -135,6 +138,8 @@ def preset_values(name: str = DEFAULT_PRESET, method: str = "udac") -> dict[str,
     """
     from torchrl_udac.baselines import canonical_method, is_baseline
 
+    if name is None:
+        return {}
     preset = _preset(name)
     values = dict(preset.common)
     if not is_baseline(canonical_method(method)):
@@ -142,7 +147,7 @@ def preset_values(name: str = DEFAULT_PRESET, method: str = "udac") -> dict[str,
     return values
 
 
-def preset_config(name: str = DEFAULT_PRESET, **overrides: Any) -> TrainConfig:
+def preset_config(name: str | None = DEFAULT_PRESET, **overrides: Any) -> TrainConfig:
     """The :class:`TrainConfig` of ``udac train --preset name`` with ``overrides`` (field names
     and values) given as flags: what the command line builds, from Python.
 
