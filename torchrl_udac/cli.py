@@ -21,10 +21,9 @@ import argparse
 import sys
 from collections.abc import Sequence
 from dataclasses import fields
-from pathlib import Path
 from typing import Any
 
-from torchrl_udac.evaluation.report import _display_name, _finish, report_runs
+from torchrl_udac.evaluation.report import report_runs
 from torchrl_udac.flags import add_dataclass_flags, optional
 from torchrl_udac.trainers.config import (
     CONFIG_FLAG_CHOICES,
@@ -40,10 +39,10 @@ from torchrl_udac.trainers.presets import (
     preset_values,
 )
 from torchrl_udac.trainers.reload import (
-    _observation_stats,
     evaluate_checkpoint,
     evaluation_env,
     load_trained,
+    report_checkpoint,
 )
 from torchrl_udac.trainers.run import _make_logger, run_training
 from torchrl_udac.trainers.run_data import _recipe_env
@@ -198,12 +197,13 @@ def build_parser(
 
 def _collect(args: argparse.Namespace) -> int:
     from torchrl_udac.data import build_dataset, dataset_digest
+    from torchrl_udac.data.provenance import provenance_lines
     from torchrl_udac.data.shipped import shipped_comparison
 
     dataset_id = build_dataset(
         args.recipe, seed=args.seed, budget=args.budget, root=args.datasets_root, force=args.force
     )
-    for line in _provenance_lines(dataset_id, args.datasets_root):
+    for line in provenance_lines(dataset_id, args.datasets_root):
         print(line, file=sys.stderr)
     digest = dataset_digest(dataset_id, args.datasets_root)
     shipped = shipped_comparison(args.recipe, seed=args.seed, budget=args.budget, digest=digest)
@@ -213,57 +213,18 @@ def _collect(args: argparse.Namespace) -> int:
     return 0
 
 
-def _provenance_lines(dataset_id: str, root: str | None) -> list[str]:
-    """What a stored dataset holds (the digest of its arrays) and what built it, if recorded."""
-    from minari import MinariDataset
-
-    from torchrl_udac.data import dataset_digest, dataset_path
-
-    lines = [f"[collect] data digest (SHA-256 of the arrays): {dataset_digest(dataset_id, root)}"]
-    meta = MinariDataset(dataset_path(dataset_id, root) / "data").storage.metadata
-    build = (meta.get("torchrl_udac") or {}).get("build")
-    if build:
-        lines.append(
-            f"[collect] built with torch {build['torch']}, CPU kernels {build['cpu_capability']}, "
-            f"{build['torch_threads']} torch threads (a CPU whose kernels round differently "
-            "builds other data from the same seed)"
-        )
-    return lines
-
-
 def _evaluate(args: argparse.Namespace) -> dict[str, Any]:
-    path = Path(args.checkpoint)
-    actor, _, payload = load_trained(path, device=args.device, guidance_scale=args.guidance_scale)
-    extra, config = payload["extra"], payload["config"]
-    if args.risk_level is not None:  # before any episode: a level outside the range is refused
-        from torchrl_udac.modules import at_risk_level
-
-        actor = at_risk_level(actor, args.risk_level)
-    result = evaluate_checkpoint(
-        payload,
-        actor,
+    return report_checkpoint(
+        args.checkpoint,
         episodes=args.episodes,
         seed=args.seed,
-        threads=args.threads,
-        deterministic=not args.stochastic,
+        output_dir=args.output_dir,
         device=args.device,
-    )
-    folder = "evaluation" if args.risk_level is None else f"evaluation-risk-{args.risk_level:g}"
-    output_dir = Path(args.output_dir) if args.output_dir else path.parent / folder
-    return _finish(
-        result,
-        env_id=extra["env_id"],
-        method=config.get("name") or _display_name(config.get("method", "udac")),
-        output_dir=output_dir,
-        history=extra.get("evaluations", []),
+        threads=args.threads,
+        guidance_scale=args.guidance_scale,
+        risk_level=args.risk_level,
         plots=args.plots,
-        observation_stats=_observation_stats(extra),
-        extra={
-            "checkpoint": str(path),
-            "step": payload["step"],
-            "seed": config.get("seed"),
-            "risk_level": args.risk_level,
-        },
+        stochastic=args.stochastic,
     )
 
 

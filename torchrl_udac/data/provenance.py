@@ -24,7 +24,13 @@ import torch
 from torchrl_udac.data.episodes import Episode
 from torchrl_udac.data.store import dataset_exists, dataset_path, datasets_root
 
-__all__ = ["build_environment", "dataset_digest", "episodes_digest", "stored_episodes"]
+__all__ = [
+    "build_environment",
+    "dataset_digest",
+    "episodes_digest",
+    "provenance_lines",
+    "stored_episodes",
+]
 
 _NUMERIC = "biuf"
 _FIELDS = ("observations", "actions", "rewards", "terminations", "truncations")
@@ -141,3 +147,22 @@ def stored_episodes(dataset: Any) -> Iterable[Episode]:
             truncations=stored.truncations,
             infos=infos,
         )
+
+
+def provenance_lines(dataset_id: str, root: str | None = None) -> list[str]:
+    """What a stored dataset holds (the digest of its arrays) and what built it, if recorded:
+    the lines ``udac collect`` prints."""
+    from minari import MinariDataset
+
+    from torchrl_udac.data.store import dataset_path
+
+    lines = [f"[collect] data digest (SHA-256 of the arrays): {dataset_digest(dataset_id, root)}"]
+    meta = MinariDataset(dataset_path(dataset_id, root) / "data").storage.metadata
+    build = (meta.get("torchrl_udac") or {}).get("build")
+    if build:
+        lines.append(
+            f"[collect] built with torch {build['torch']}, CPU kernels {build['cpu_capability']}, "
+            f"{build['torch_threads']} torch threads (a CPU whose kernels round differently "
+            "builds other data from the same seed)"
+        )
+    return lines

@@ -12,7 +12,13 @@ import torch
 
 from torchrl_udac.trainers.threads import torch_threads
 
-__all__ = ["evaluate_checkpoint", "evaluation_env", "load_trained", "make_eval_env"]
+__all__ = [
+    "evaluate_checkpoint",
+    "evaluation_env",
+    "load_trained",
+    "make_eval_env",
+    "report_checkpoint",
+]
 
 
 def _make_eval_env(
@@ -150,3 +156,58 @@ def evaluate_checkpoint(
 
 make_eval_env = _make_eval_env
 observation_stats = _observation_stats
+
+
+def report_checkpoint(
+    checkpoint: str | os.PathLike,
+    *,
+    episodes: int | None = None,
+    seed: int | None = None,
+    output_dir: str | os.PathLike | None = None,
+    device: str = "cpu",
+    threads: int | None = None,
+    guidance_scale: float | None = None,
+    risk_level: float | None = None,
+    plots: bool = True,
+    stochastic: bool = False,
+) -> dict[str, Any]:
+    """Evaluates a ``udac train`` checkpoint and writes its report, as ``udac evaluate`` does:
+    the run's final evaluation repeated (``episodes`` and ``seed`` default to the run's), at
+    ``risk_level`` for a risk-conditioned model (refused outside its range, before any episode),
+    under TorchRL's RANDOM exploration when ``stochastic``; the table, ``results.json`` and
+    figures go into ``output_dir`` (default ``<run>/evaluation``, or
+    ``<run>/evaluation-risk-<level>``). Returns the report's summary."""
+    from torchrl_udac.evaluation.report import _display_name, _finish
+
+    path = Path(checkpoint)
+    actor, _, payload = load_trained(path, device=device, guidance_scale=guidance_scale)
+    extra, config = payload["extra"], payload["config"]
+    if risk_level is not None:
+        from torchrl_udac.modules import at_risk_level
+
+        actor = at_risk_level(actor, risk_level)
+    result = evaluate_checkpoint(
+        payload,
+        actor,
+        episodes=episodes,
+        seed=seed,
+        threads=threads,
+        deterministic=not stochastic,
+        device=device,
+    )
+    folder = "evaluation" if risk_level is None else f"evaluation-risk-{risk_level:g}"
+    return _finish(
+        result,
+        env_id=extra["env_id"],
+        method=config.get("name") or _display_name(config.get("method", "udac")),
+        output_dir=Path(output_dir) if output_dir else path.parent / folder,
+        history=extra.get("evaluations", []),
+        plots=plots,
+        observation_stats=_observation_stats(extra),
+        extra={
+            "checkpoint": str(path),
+            "step": payload["step"],
+            "seed": config.get("seed"),
+            "risk_level": risk_level,
+        },
+    )
