@@ -25,17 +25,11 @@ from typing import Any
 
 from torchrl_udac.evaluation.report import report_runs
 from torchrl_udac.flags import add_dataclass_flags, optional
-from torchrl_udac.trainers.config import (
-    CONFIG_FLAG_CHOICES,
-    CONFIG_FLAG_HELP,
-    DEFAULT_STEPS,
-    RESUMABLE_SETTINGS,
-    TrainConfig,
-)
+from torchrl_udac.trainers.config import DEFAULT_STEPS, RESUMABLE_SETTINGS, TrainConfig
+from torchrl_udac.trainers.config_flags import CONFIG_FLAG_CHOICES, CONFIG_FLAG_HELP
 from torchrl_udac.trainers.presets import (
     DEFAULT_PRESET,
     PRESETS,
-    describe_presets,
     preset_values,
 )
 from torchrl_udac.trainers.reload import (
@@ -72,17 +66,12 @@ _REEXPORTED = (
 )
 
 
-def _add_config_flags(parser: argparse.ArgumentParser, preset: str, method: str) -> None:
-    presets = describe_presets().replace("%", "%%")  # argparse formats help with %
-    preset_help = (
-        "(the other flags' defaults; any flag overrides its preset; none: the library's "
-        f"defaults, TrainConfig's) {presets}"
-    )
+def _add_config_flags(parser: argparse.ArgumentParser, preset: str | None, method: str) -> None:
     add_dataclass_flags(
         parser,
         TrainConfig,
-        choices={**CONFIG_FLAG_CHOICES, "preset": (*sorted(PRESETS), None)},
-        help={**CONFIG_FLAG_HELP, "preset": preset_help},
+        choices=CONFIG_FLAG_CHOICES,
+        help=CONFIG_FLAG_HELP,
         defaults={"preset": preset, **preset_values(preset, method)},
     )
 
