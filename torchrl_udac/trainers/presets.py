@@ -66,7 +66,7 @@ _PUBLISHED = Preset(
 _DEFAULT = Preset(
     summary=(
         "the configuration chosen on held-out training seeds of the shipped Risky PointMass "
-        "data, within 15 minutes on a 2-core CPU; it departs from the paper as follows"
+        "data; it departs from the paper as follows"
     ),
     common={"steps": 10_000},
     udac={
@@ -102,7 +102,7 @@ _DEFAULT = Preset(
             "again; without it the held-out seed still left the corner sooner than with it"
         ),
         "label": "no guidance labels, so no classifier to train",
-        "steps": "10 000 steps, the prior work's budget, fit 15 minutes at these costs",
+        "steps": "the prior work's budget, 10 000 steps",
     },
 )
 
