@@ -59,6 +59,7 @@ from torchrl_udac.evaluation import (
     format_metric,
     results_table,
 )
+from torchrl_udac.flags import comma_list
 from torchrl_udac.sweep import Cell, print_plan, run_cells
 from torchrl_udac.trainers.presets import preset_config
 
@@ -122,23 +123,8 @@ class Run:
         return self.cell.resume_step(force=force)
 
 
-def _floats(text: str) -> list[float]:
-    """Comma-separated numbers; an empty string is an empty list (no lambda ablation)."""
-    try:
-        return [float(v) for v in text.split(",") if v.strip()]
-    except ValueError:
-        raise argparse.ArgumentTypeError(
-            f"expected comma-separated numbers, got {text!r}"
-        ) from None
-
-
-def _ints(text: str) -> list[int]:
-    try:
-        return [int(v) for v in text.split(",") if v.strip()]
-    except ValueError as err:
-        raise argparse.ArgumentTypeError(
-            f"expected comma-separated integers, got {text!r}"
-        ) from err
+_floats = comma_list(float)  # an empty string: an empty list
+_ints = comma_list(int, "integers")
 
 
 def _methods(text: str) -> list[str]:

@@ -52,6 +52,7 @@ import numpy as np
 
 from torchrl_udac._atomic import atomic_save_figure, atomic_write_text
 from torchrl_udac.evaluation import cvar, mean_std, plotting_available
+from torchrl_udac.flags import comma_list
 from torchrl_udac.sweep import Cell, print_plan, run_cells
 
 #: The flags this script sets on every run; ``--train-args`` may not set them.
@@ -96,22 +97,8 @@ class Run:
         return self.side == "fixed" or path.stat().st_mtime >= self.cell.checkpoint.stat().st_mtime
 
 
-def _floats(text: str) -> list[float]:
-    try:
-        return [float(v) for v in text.split(",") if v.strip()]
-    except ValueError:
-        raise argparse.ArgumentTypeError(
-            f"expected comma-separated numbers, got {text!r}"
-        ) from None
-
-
-def _ints(text: str) -> list[int]:
-    try:
-        return [int(v) for v in text.split(",") if v.strip()]
-    except ValueError:
-        raise argparse.ArgumentTypeError(
-            f"expected comma-separated integers, got {text!r}"
-        ) from None
+_floats = comma_list(float)  # an empty string: an empty list
+_ints = comma_list(int, "integers")
 
 
 def alpha_label(alpha: float) -> str:

@@ -15,7 +15,7 @@ import dataclasses
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any, TypeVar
 
-__all__ = ["add_dataclass_flags", "optional", "parse_config"]
+__all__ = ["add_dataclass_flags", "comma_list", "optional", "parse_config"]
 
 T = TypeVar("T")
 
@@ -35,6 +35,27 @@ def optional(kind: type) -> Callable[[str], Any]:
         return None if text.lower() in ("none", "null", "") else kind(text)
 
     parse.__name__ = kind.__name__
+    return parse
+
+
+def comma_list(kind: type, what: str = "numbers") -> Callable[[str], list[Any]]:
+    """A parser of comma-separated values of ``kind``; an empty string is an empty list. A
+    value that is not a ``kind`` is refused as an argparse error naming ``what`` was expected.
+
+    Examples:
+        >>> comma_list(float)("0.1, 0.25"), comma_list(int)("")
+        ([0.1, 0.25], [])
+    """
+
+    def parse(text: str) -> list[Any]:
+        try:
+            return [kind(v) for v in text.split(",") if v.strip()]
+        except ValueError:
+            raise argparse.ArgumentTypeError(
+                f"expected comma-separated {what}, got {text!r}"
+            ) from None
+
+    parse.__name__ = f"{kind.__name__} list"
     return parse
 
 
