@@ -60,7 +60,13 @@ from torchrl_udac.evaluation import (
     results_table,
 )
 from torchrl_udac.flags import comma_list
-from torchrl_udac.sweep import Cell, print_plan, run_cells
+from torchrl_udac.sweep import (
+    Cell,
+    add_grid_run_flags,
+    check_grid_run_flags,
+    print_plan,
+    run_cells,
+)
 from torchrl_udac.trainers.presets import preset_config
 
 TASK = "RiskyPointMass"
@@ -413,17 +419,8 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help="steps between periodic evaluations and checkpoints (default: steps // 20)",
     )
-    parser.add_argument("--threads", type=int, default=1, help="torch threads per run (0: leave)")
-    parser.add_argument("--num-cpus", type=int, default=None, help="CPUs of a local Ray")
-    parser.add_argument("--address", default=None, help="a Ray cluster (default $RAY_ADDRESS)")
-    parser.add_argument("--train-args", default="", help="more `udac train` flags, one string")
     parser.add_argument("--doc", default=None, help="the report (default <output>/results.md)")
-    parser.add_argument("--dry-run", action="store_true", help="print the commands only")
-    parser.add_argument("--report-only", action="store_true", help="write the report, run nothing")
-    parser.add_argument("--force", action="store_true", help="redo runs that have results")
-    parser.add_argument(
-        "--in-process", action="store_true", help="run in this process, one at a time, no Ray"
-    )
+    add_grid_run_flags(parser, report_help="write the report, run nothing")
     return parser
 
 
@@ -431,8 +428,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     if args.steps < 1 or args.eval_episodes < 1:
         raise SystemExit("--steps and --eval-episodes must be positive.")
-    if args.in_process and (args.address or args.num_cpus):
-        raise SystemExit("--address and --num-cpus size Ray; --in-process runs without it.")
+    check_grid_run_flags(args)
     args.doc = args.doc or str(Path(args.output) / "results.md")
     if not args.dry_run:
         check_doc(Path(args.doc))

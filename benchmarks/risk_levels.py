@@ -53,7 +53,13 @@ import numpy as np
 from torchrl_udac._atomic import atomic_save_figure, atomic_write_text
 from torchrl_udac.evaluation import cvar, mean_std, plotting_available
 from torchrl_udac.flags import comma_list
-from torchrl_udac.sweep import Cell, print_plan, run_cells
+from torchrl_udac.sweep import (
+    Cell,
+    add_grid_run_flags,
+    check_grid_run_flags,
+    print_plan,
+    run_cells,
+)
 
 #: The flags this script sets on every run; ``--train-args`` may not set them.
 MANAGED = ("--seed", "--output-dir", "--distortion", "--distortion-params", "--method", "--steps")
@@ -143,8 +149,7 @@ def check_args(args: argparse.Namespace) -> None:
         )
     if args.steps is not None and args.steps < 1:
         raise SystemExit(f"--steps must be positive, got {args.steps}.")
-    if args.in_process and (args.address or args.num_cpus):
-        raise SystemExit("--address and --num-cpus size Ray; --in-process runs without it.")
+    check_grid_run_flags(args)
     given = [
         flag
         for token in shlex.split(args.train_args)
@@ -388,18 +393,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--range", type=_floats, default=[0.05, 1.0], help="the conditioned model's lo,hi"
     )
     parser.add_argument("--steps", type=int, default=None, help="(default: udac train's)")
-    parser.add_argument("--threads", type=int, default=1, help="torch threads per run (0: leave)")
-    parser.add_argument("--num-cpus", type=int, default=None, help="CPUs of a local Ray")
-    parser.add_argument("--address", default=None, help="a Ray cluster (default $RAY_ADDRESS)")
-    parser.add_argument("--train-args", default="", help="more `udac train` flags, one string")
-    parser.add_argument("--dry-run", action="store_true", help="print the commands only")
-    parser.add_argument(
-        "--report-only", action="store_true", help="train and evaluate nothing; write the report"
-    )
-    parser.add_argument("--force", action="store_true", help="redo runs that have results")
-    parser.add_argument(
-        "--in-process", action="store_true", help="run in this process, one at a time, no Ray"
-    )
+    add_grid_run_flags(parser, report_help="train and evaluate nothing; write the report")
     return parser
 
 

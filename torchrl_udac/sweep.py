@@ -57,7 +57,9 @@ from torchrl_udac.sweep_grid import (  # noqa: F401  (MANAGED: offered here too)
 
 __all__ = [
     "Cell",
+    "add_grid_run_flags",
     "add_sweep_parser",
+    "check_grid_run_flags",
     "grid_axes",
     "import_ray",
     "load_grid_file",
@@ -396,3 +398,25 @@ def run_sweep(args: argparse.Namespace) -> int:
     atomic_write_text(Path(args.output) / "report.md", text, parents=True)
     print(text, end="")
     return 1 if failures else 0
+
+
+def add_grid_run_flags(parser: argparse.ArgumentParser, *, report_help: str) -> None:
+    """Adds the flags that run a grid script's cells (``benchmarks/pointmass_results.py``,
+    ``benchmarks/risk_levels.py``): threads per run, where Ray runs, more ``udac train``
+    flags, and the dry run, report-only, forced and in-process modes."""
+    parser.add_argument("--threads", type=int, default=1, help="torch threads per run (0: leave)")
+    parser.add_argument("--num-cpus", type=int, default=None, help="CPUs of a local Ray")
+    parser.add_argument("--address", default=None, help="a Ray cluster (default $RAY_ADDRESS)")
+    parser.add_argument("--train-args", default="", help="more `udac train` flags, one string")
+    parser.add_argument("--dry-run", action="store_true", help="print the commands only")
+    parser.add_argument("--report-only", action="store_true", help=report_help)
+    parser.add_argument("--force", action="store_true", help="redo runs that have results")
+    parser.add_argument(
+        "--in-process", action="store_true", help="run in this process, one at a time, no Ray"
+    )
+
+
+def check_grid_run_flags(args: argparse.Namespace) -> None:
+    """Refuses run flags of :func:`add_grid_run_flags` that contradict each other."""
+    if args.in_process and (args.address or args.num_cpus):
+        raise SystemExit("--address and --num-cpus size Ray; --in-process runs without it.")
