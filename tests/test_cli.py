@@ -57,6 +57,7 @@ def test_every_config_field_is_a_flag():
     preset = {
         "preset": "default", "steps": 10_000, "n_step": 10, "perturbation_penalty": 0.01,
         "lam": 1.0, "actor_lr": 3e-4, "diffusion_steps": 3, "guidance_scale": 0.0, "label": "none",
+        "action_candidates": 30, "eval_interval": 500, "checkpoint_interval": 500,
     }  # fmt: skip
     expected = {f.name: f.default for f in fields(TrainConfig)} | preset
     assert {name: getattr(args, name) for name in expected} == expected
@@ -552,3 +553,51 @@ def test_one_risk_conditioned_run_is_evaluated_at_any_level_of_its_range(
     with pytest.raises(ValueError, match=r"alpha=0.01 lies outside the range \[0.05, 1.0\]"):
         main([*base, "--risk-level", "0.01"])
     assert not (run / "evaluation-risk-0.01").exists()
+
+
+def test_the_policys_action_candidates_change_how_it_acts_not_how_it_trains(
+    datasets_root, tmp_path
+):
+    from torchrl_udac.modules import PerturbationActor, ValueSelectingPolicy
+
+    def run(name, *extra):
+        folder = tmp_path / name
+        argv = ["train", *TINY, "--datasets-root", datasets_root, "--output-dir", str(folder)]
+        assert main([*argv, "--no-plots", "--eval-episodes", "4", *extra]) == 0
+        return folder
+
+    plain = run("plain")
+    chosen = run(
+        "chosen", "--action-candidates", "6", "--eval-interval", "1", "--checkpoint-interval", "3"
+    )
+    trained = [torch.load(f / "checkpoint.pt", weights_only=False)["loss"] for f in (plain, chosen)]
+    assert trained[0].keys() == trained[1].keys()
+    for key in trained[0]:  # the same networks, whatever the evaluations choose
+        torch.testing.assert_close(trained[0][key], trained[1][key], rtol=0, atol=0)
+    policy, _, _ = load_trained(chosen / "checkpoint.pt")
+    assert isinstance(policy, ValueSelectingPolicy) and policy.num_candidates == 6
+    recorded = {f: json.loads((f / "results.json").read_text())["returns"] for f in (plain, chosen)}
+    assert recorded[plain] != pytest.approx(recorded[chosen])
+    base = ["evaluate", "--checkpoint", str(chosen / "checkpoint.pt"), "--no-plots"]
+    assert main(base) == 0  # the run's own 6 candidates: its final evaluation repeated
+    again = json.loads((chosen / "evaluation" / "results.json").read_text())["returns"]
+    assert again == pytest.approx(recorded[chosen])
+    assert main([*base, "--action-candidates", "1"]) == 0  # the actor alone: the plain run's
+    alone = json.loads((chosen / "evaluation" / "results.json").read_text())["returns"]
+    assert alone == pytest.approx(recorded[plain])
+    assert isinstance(
+        load_trained(chosen / "checkpoint.pt", action_candidates=1)[0], PerturbationActor
+    )
+    with pytest.raises(ValueError, match="num_candidates must be at least 1"):
+        main([*base, "--action-candidates", "0"])
+    with pytest.raises(ValueError, match="--action-candidates must be at least 1, got 0"):
+        main(["train", *TINY, "--action-candidates", "0", "--output-dir", str(tmp_path / "x")])
+    assert not (tmp_path / "x").exists()  # refused before any data is built
+
+
+def test_action_candidates_apply_to_udac_only(datasets_root, tmp_path):
+    folder = tmp_path / "td3bc"
+    argv = ["train", *TINY, "--datasets-root", datasets_root, "--output-dir", str(folder)]
+    assert main([*argv, "--method", "td3bc", "--no-plots", "--eval-interval", "0"]) == 0
+    with pytest.raises(ValueError, match="applies to UDAC, not to td3bc"):
+        load_trained(folder / "checkpoint.pt", action_candidates=4)

@@ -158,6 +158,13 @@ def build_parser(
     )
     evaluate.add_argument("--guidance-scale", type=optional(float), default=None)
     evaluate.add_argument(
+        "--action-candidates",
+        type=int,
+        default=None,
+        help="actions the policy chooses from, by the critic's distorted value (default: the "
+        "run's --action-candidates)",
+    )
+    evaluate.add_argument(
         "--risk-level",
         type=float,
         default=None,
@@ -211,6 +218,7 @@ def _evaluate(args: argparse.Namespace) -> dict[str, Any]:
         device=args.device,
         threads=args.threads,
         guidance_scale=args.guidance_scale,
+        action_candidates=args.action_candidates,
         risk_level=args.risk_level,
         plots=args.plots,
         stochastic=args.stochastic,
@@ -234,7 +242,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         return _collect(args)
     if args.command == "train":
         values = {f.name: getattr(args, f.name) for f in fields(TrainConfig)}
-        print(f"[train] preset {args.preset} (`udac train --help` lists it)", file=sys.stderr)
+        preset = "none (the library's defaults)" if args.preset is None else args.preset
+        print(f"[train] preset {preset} (`udac train --help` lists it)", file=sys.stderr)
         _train(TrainConfig(**values))
         return 0
     if args.command == "evaluate":

@@ -36,6 +36,11 @@ def test_the_default_preset_is_what_udac_train_runs():
     assert (config.n_step, config.perturbation_penalty, config.lam) == (10, 0.01, 1.0)
     assert (config.actor_lr, config.diffusion_steps, config.guidance_scale) == (3e-4, 3, 0.0)
     assert (config.label, config.steps, config.preset) == ("none", 10_000, "default")
+    assert (config.action_candidates, config.eval_interval, config.checkpoint_interval) == (
+        30,
+        500,
+        500,
+    )
 
 
 def test_every_flag_overrides_its_preset():

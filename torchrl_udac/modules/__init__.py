@@ -15,6 +15,7 @@ from torchrl_udac.modules.schedules import (
     make_beta_schedule,
     vp_beta_schedule,
 )
+from torchrl_udac.modules.selection import ValueSelectingPolicy
 
 __all__ = [
     "DiffusionBehaviorModel",
@@ -27,6 +28,7 @@ __all__ = [
     "PerturbationActor",
     "QuantileCritic",
     "SinusoidalStepEmbedding",
+    "ValueSelectingPolicy",
     "at_risk_level",
     "cosine_beta_schedule",
     "linear_beta_schedule",

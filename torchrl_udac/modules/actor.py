@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import TYPE_CHECKING
 
 import torch
 from tensordict import TensorDictBase
@@ -13,6 +14,9 @@ from torch import nn
 from torchrl_udac.distortions import RiskRange
 from torchrl_udac.modules.diffusion import DiffusionBehaviorModel, sampling_is_deterministic
 from torchrl_udac.modules.mlp import make_mlp
+
+if TYPE_CHECKING:
+    from torchrl_udac.modules.selection import ValueSelectingPolicy
 
 __all__ = ["FixedRiskPolicy", "PerturbationActor", "at_risk_level"]
 
@@ -215,17 +219,25 @@ class PerturbationActor(TensorDictModuleBase):
         beta = self.sample_behavior(
             observation, deterministic=sampling_is_deterministic(self.sampling)
         )
-        levels = None
-        if self.risk_range is not None:
-            given = None if level is not None else tensordict.get(self.risk_level_key, None)
-            if given is None:
-                level = self.risk_range.default if level is None else level
-                levels = torch.full_like(observation[..., :1], level)
-            else:  # not checked against the range here: that would synchronise a device
-                levels = given.to(observation.dtype).reshape(*observation.shape[:-1], 1)
+        levels = self.acting_levels(tensordict, observation, level)
         tensordict.set(self.out_keys[0], self.perturb(observation, beta, levels))
         tensordict.set(self.out_keys[1], beta)
         return tensordict
+
+    def acting_levels(
+        self, tensordict: TensorDictBase, observation: torch.Tensor, level: float | None = None
+    ) -> torch.Tensor | None:
+        """The levels ``[..., 1]`` :meth:`act` acts at (``None`` for an actor without a range):
+        ``level`` when given, else the input's ``"risk_level"`` entry, else the range's
+        default."""
+        if self.risk_range is None:
+            return None
+        given = None if level is not None else tensordict.get(self.risk_level_key, None)
+        if given is None:
+            level = self.risk_range.default if level is None else level
+            return torch.full_like(observation[..., :1], level)
+        # not checked against the range here: that would synchronise a device
+        return given.to(observation.dtype).reshape(*observation.shape[:-1], 1)
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         return self.act(tensordict)
@@ -255,8 +267,12 @@ class FixedRiskPolicy(TensorDictModuleBase):
         return f"level={self.level}"
 
 
-def at_risk_level(policy: TensorDictModuleBase, level: float) -> FixedRiskPolicy:
-    """``policy`` fixed at the risk ``level`` (:meth:`PerturbationActor.at_level`), or a clear
+def at_risk_level(
+    policy: TensorDictModuleBase, level: float
+) -> FixedRiskPolicy | ValueSelectingPolicy:
+    """``policy`` fixed at the risk ``level`` (:meth:`PerturbationActor.at_level`, or
+    :meth:`~torchrl_udac.modules.ValueSelectingPolicy.at_level` for a policy that selects among
+    the actor's candidate actions), or a clear
     error when ``policy`` is no risk-conditioned actor or ``level`` lies outside its range.
 
     Examples:
@@ -266,7 +282,9 @@ def at_risk_level(policy: TensorDictModuleBase, level: float) -> FixedRiskPolicy
             ...
         ValueError: A risk level applies to a risk-conditioned UDAC actor (trained with a range of levels, e.g. distortion_params={'alpha': (0.05, 1.0)}); this policy is a Linear.
     """
-    if not isinstance(policy, PerturbationActor):
+    from torchrl_udac.modules.selection import ValueSelectingPolicy  # it builds on the actor
+
+    if not isinstance(policy, (PerturbationActor, ValueSelectingPolicy)):
         raise ValueError(
             "A risk level applies to a risk-conditioned UDAC actor (trained with a range of "
             "levels, e.g. distortion_params={'alpha': (0.05, 1.0)}); this policy is a "

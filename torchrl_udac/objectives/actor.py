@@ -299,6 +299,31 @@ class DistortedActorLoss(CarriesItsNetworks, TorchRLConventions, LossModule):
         )
         return self.distorted_value(self.critic_quantiles(observation, action, tau))
 
+    def selection_value(
+        self,
+        observation: torch.Tensor,
+        action: torch.Tensor,
+        risk_level: torch.Tensor | None = None,
+    ) -> torch.Tensor:
+        """``D(Z(s, a))`` ``[...]`` at fixed levels, to choose between actions
+        (:class:`~torchrl_udac.modules.ValueSelectingPolicy`): the ``"weights"`` estimator reads
+        its grid; ``"sample"`` reads the distortion at the ``K = num_tau_samples`` midpoints
+        ``u = (i + 1/2) / K`` rather than at random levels, so that the same state and action
+        always score the same. At each sample's ``risk_level`` ``[..., 1]`` for a
+        risk-conditioned actor."""
+        if self.estimator == "weights":
+            return self.distorted_objective(observation, action, risk_level)
+        batch, k = observation.shape[:-1], self.num_tau_samples
+        u = (torch.arange(k, device=observation.device, dtype=observation.dtype) + 0.5) / k
+        u = u.expand(*batch, k)
+        if self.risk_range is None:
+            tau = self.distortion(u)
+        elif risk_level is None:
+            raise ValueError("A risk-conditioned loss reads the critic at each sample's level.")
+        else:
+            tau = self.risk_range.distortion(risk_level)(u)
+        return self.critic_quantiles(observation, action, tau.clamp(0.0, 1.0)).mean(-1)
+
     def actor_loss(self, tensordict: TensorDictBase) -> tuple[torch.Tensor, dict]:
         obs = get_key(tensordict, self.tensor_keys.observation)
         beta = self.actor_network.sample_behavior(obs, grad=self.behavior_grad)

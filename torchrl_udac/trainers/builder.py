@@ -14,6 +14,7 @@ from torchrl_udac.modules import (
     GuidanceClassifier,
     NoisePredictor,
     PerturbationActor,
+    ValueSelectingPolicy,
     make_quantile_critic,
 )
 from torchrl_udac.modules.mlp import make_mlp
@@ -24,7 +25,7 @@ from torchrl_udac.trainers.stepper import UDACStepper
 if TYPE_CHECKING:
     from torchrl_udac.baselines.algorithm import OfflineAlgorithm
 
-__all__ = ["build_udac", "check_udac_distortion", "make_udac"]
+__all__ = ["build_udac", "check_udac_distortion", "make_udac", "udac_policy"]
 
 
 def check_udac_distortion(
@@ -233,12 +234,14 @@ def build_udac(
     Each keyword argument goes to the one that takes it, with that one's default: the gradient
     step, a :class:`~torchrl_udac.trainers.UDACStepper` (``critic_lr``, ``behavior_lr``,
     ``actor_lr``, ``tau``, ``clip_grad_norm``, ``classifier_pretrain_steps``,
-    ``actor_warmup_steps``, ``check_finite_every``), or the networks and the loss,
+    ``actor_warmup_steps``, ``check_finite_every``), the policy, :func:`udac_policy`
+    (``action_candidates``, default 1: the actor itself), or the networks and the loss,
     :func:`make_udac` (every other one).
 
     Returns:
         An :class:`~torchrl_udac.baselines.OfflineAlgorithm` named ``"UDAC"``, whose ``config``
-        holds :func:`make_udac`'s arguments (what rebuilds the networks from a checkpoint).
+        holds its keyword arguments but the gradient step's (what rebuilds the policy and the
+        networks from a checkpoint).
 
     Examples:
         >>> algorithm = build_udac(4, 2, -0.1, 0.1, hidden=8, num_steps=2, actor_lr=3e-4)
@@ -250,5 +253,30 @@ def build_udac(
     from torchrl_udac.baselines.algorithm import OfflineAlgorithm
 
     step = {name: kwargs.pop(name) for name in list(kwargs) if name in _STEP_ARGUMENTS}
-    actor, _, loss = make_udac(observation_dim, action_dim, action_low, action_high, **kwargs)
-    return OfflineAlgorithm("UDAC", actor, loss, UDACStepper(loss, **step), kwargs)
+    network_kwargs = {k: v for k, v in kwargs.items() if k != "action_candidates"}
+    actor, _, loss = make_udac(
+        observation_dim, action_dim, action_low, action_high, **network_kwargs
+    )
+    policy = udac_policy(actor, loss, kwargs.get("action_candidates", 1))
+    return OfflineAlgorithm("UDAC", policy, loss, UDACStepper(loss, **step), kwargs)
+
+
+def udac_policy(
+    actor: PerturbationActor, loss: UDACLoss, action_candidates: int = 1
+) -> PerturbationActor | ValueSelectingPolicy:
+    """UDAC's policy: the ``actor`` itself (``action_candidates = 1``, as published), or a
+    :class:`~torchrl_udac.modules.ValueSelectingPolicy` that acts with the best of
+    ``action_candidates`` of the actor's actions by the critic's distorted value
+    (:meth:`~torchrl_udac.objectives.DistortedActorLoss.selection_value` of ``loss``). The
+    choice changes how the trained networks act, not how they train.
+
+    Examples:
+        >>> actor, _, loss = make_udac(4, 2, hidden=8, num_steps=2)
+        >>> udac_policy(actor, loss) is actor
+        True
+        >>> udac_policy(actor, loss, 10)
+        ValueSelectingPolicy(num_candidates=10)
+    """
+    if action_candidates == 1:
+        return actor
+    return ValueSelectingPolicy(actor, loss.actor_objective.selection_value, action_candidates)

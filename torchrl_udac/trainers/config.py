@@ -78,6 +78,10 @@ class TrainConfig:
         critic_hidden: hidden width of UDAC's quantile critic (three hidden layers).
         diffusion_steps: diffusion steps ``N``.
         guidance_scale: classifier guidance scale (0: no guidance at sampling).
+        action_candidates: actions the policy chooses from when it acts (1, the default: the
+            actor's own action, as published; ``n``: the best of ``n`` by the critic's distorted
+            value, see :class:`~torchrl_udac.modules.ValueSelectingPolicy`). It changes how the
+            trained networks act, not how they train. UDAC methods only.
         label: guidance labels: ``top_return``, ``no_risk`` or ``none`` (no classifier).
         label_horizon: horizon of the ``no_risk`` label.
         classifier_pretrain_steps: classifier-only steps before joint training.
@@ -165,6 +169,7 @@ class TrainConfig:
     critic_hidden: int = 64
     diffusion_steps: int = 5
     guidance_scale: float = 0.0
+    action_candidates: int = 1
     label: str = "top_return"
     label_horizon: int = 10
     classifier_pretrain_steps: int = 50
@@ -265,6 +270,11 @@ class TrainConfig:
                 "--conservative-actions and --conservative-policy-actions must be >= 0 with at "
                 f"least one action in all, got {sampled[0]} and {sampled[1]}."
             )
+        if baseline and self.action_candidates != 1:
+            raise ValueError(
+                f"--action-candidates applies to the UDAC methods; {method}'s policy acts "
+                "with its own action. Leave --action-candidates at 1."
+            )
         if baseline and self.actor_warmup_steps:
             raise ValueError(
                 f"--actor-warmup-steps applies to the UDAC methods; {method} has its own "
@@ -342,6 +352,7 @@ class TrainConfig:
             "hidden": self.hidden,
             "critic_hidden": self.critic_hidden,
             "guidance_scale": self.guidance_scale,
+            "action_candidates": self.action_candidates,
             "num_classes": None if self.label == "none" else 2,
             "distortion": self.distortion,
             "distortion_params": params,
@@ -370,6 +381,7 @@ RESUMABLE_SETTINGS = (
     "datasets_root",
     "eval_episodes",
     "eval_interval",
+    "action_candidates",
     "log_interval",
     "checkpoint_interval",
     "check_finite_every",

@@ -48,6 +48,11 @@ CONFIG_FLAG_HELP: dict[str, str] = {
         "(the other flags' defaults; any flag overrides its preset; none: the library's "
         f"defaults, TrainConfig's) {describe_presets()}".replace("%", "%%")  # argparse's %
     ),
+    "action_candidates": (
+        "(actions the policy chooses from when it acts: 1, the actor's own action; n: the best "
+        "of n by the critic's distorted value; how the trained networks act, not how they "
+        "train)"
+    ),
     "check_finite_every": (
         "(steps between two checks that losses, gradients and parameters are "
         "finite; 1: every step, 0: never; on a GPU each check waits for the device)"

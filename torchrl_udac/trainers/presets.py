@@ -61,15 +61,16 @@ _PUBLISHED = Preset(
     udac={"guidance_scale": 1.0},
 )
 
-#: The configuration chosen on a held-out training seed (5; seed 6 in part) of the shipped Risky
+#: The configuration chosen on held-out training seeds (5, 6 and 7) of the shipped Risky
 #: PointMass build, never on the reported seeds 0-4; docs/experiments/presets.md has the runs.
 _DEFAULT = Preset(
     summary=(
         "the configuration chosen on held-out training seeds of the shipped Risky PointMass "
         "data; it departs from the paper as follows"
     ),
-    common={"steps": 10_000},
+    common={"steps": 10_000, "eval_interval": 500, "checkpoint_interval": 500},
     udac={
+        "action_candidates": 30,
         "n_step": 10,
         "perturbation_penalty": 0.01,
         "lam": 1.0,
@@ -102,7 +103,18 @@ _DEFAULT = Preset(
             "again; without it the held-out seed still left the corner sooner than with it"
         ),
         "label": "no guidance labels, so no classifier to train",
+        "action_candidates": (
+            "the policy acts with the best of 30 of its actions by the critic's CVaR value "
+            "(BCQ's and Diffusion-QL's selection; the paper acts with one): on the held-out "
+            "seeds 5, 6 and 7 it raised CVaR_0.1 by 0.7 to 1.0, and 50 did no better; it "
+            "changes how the trained networks act, not how they train"
+        ),
         "steps": "the prior work's budget, 10 000 steps",
+        "eval_interval": (
+            "a 10-episode evaluation every 500 steps rather than every 50 (the training is "
+            "the same: evaluations run under their own seeded generator)"
+        ),
+        "checkpoint_interval": "a checkpoint every 500 steps rather than every 50",
     },
 )
 

@@ -49,13 +49,15 @@ def load_trained(
     *,
     device: str | torch.device = "cpu",
     guidance_scale: float | None = None,
+    action_candidates: int | None = None,
 ) -> tuple[Any, Any, dict[str, Any]]:
     """Rebuilds the policy and the loss module of a ``udac train`` checkpoint.
 
     Returns ``(policy, loss, payload)``: the policy and the loss carry the checkpoint's weights
     (on ``device``), and ``payload`` is the checkpoint (see :mod:`torchrl_udac.trainers`), whose
     ``"config"`` is the run's :class:`TrainConfig` as a dictionary. ``guidance_scale`` replaces the
-    run's classifier guidance scale (UDAC only).
+    run's classifier guidance scale and ``action_candidates`` the number of actions its policy
+    chooses from (UDAC only; see :func:`~torchrl_udac.trainers.udac_policy`).
     """
     from torchrl_udac.baselines import make_method
     from torchrl_udac.trainers import check_state_dict_matches, load_checkpoint
@@ -73,6 +75,12 @@ def load_trained(
         if "guidance_scale" not in model:  # a method without classifier guidance
             raise ValueError(f"guidance_scale (--guidance-scale) applies to UDAC, not to {method}.")
         model["guidance_scale"] = guidance_scale
+    if action_candidates is not None:
+        if "guidance_scale" not in model:  # only UDAC's builder takes either
+            raise ValueError(
+                f"action_candidates (--action-candidates) applies to UDAC, not to {method}."
+            )
+        model["action_candidates"] = action_candidates
     algorithm = make_method(method, obs_dim, act_dim, low, high, **model)
     policy, loss = algorithm.policy, algorithm.loss
     check_state_dict_matches(loss, payload["loss"], what=f"checkpoint {path}")
@@ -167,6 +175,7 @@ def report_checkpoint(
     device: str = "cpu",
     threads: int | None = None,
     guidance_scale: float | None = None,
+    action_candidates: int | None = None,
     risk_level: float | None = None,
     plots: bool = True,
     stochastic: bool = False,
@@ -174,13 +183,16 @@ def report_checkpoint(
     """Evaluates a ``udac train`` checkpoint and writes its report, as ``udac evaluate`` does:
     the run's final evaluation repeated (``episodes`` and ``seed`` default to the run's), at
     ``risk_level`` for a risk-conditioned model (refused outside its range, before any episode),
+    with the policy choosing among ``action_candidates`` actions when given,
     under TorchRL's RANDOM exploration when ``stochastic``; the table, ``results.json`` and
     figures go into ``output_dir`` (default ``<run>/evaluation``, or
     ``<run>/evaluation-risk-<level>``). Returns the report's summary."""
     from torchrl_udac.evaluation.report import _display_name, _finish
 
     path = Path(checkpoint)
-    actor, _, payload = load_trained(path, device=device, guidance_scale=guidance_scale)
+    actor, _, payload = load_trained(
+        path, device=device, guidance_scale=guidance_scale, action_candidates=action_candidates
+    )
     extra, config = payload["extra"], payload["config"]
     if risk_level is not None:
         from torchrl_udac.modules import at_risk_level

@@ -41,6 +41,7 @@ _RANGES: dict[str, tuple[float | None, float | None, bool]] = {
     "critic_hidden": (1, None, True),
     "diffusion_steps": (1, None, True),
     "guidance_scale": (0, None, True),
+    "action_candidates": (1, None, True),
     "label_horizon": (1, None, True),
     "classifier_pretrain_steps": (0, None, True),
     "actor_warmup_steps": (0, None, True),
