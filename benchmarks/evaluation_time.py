@@ -1,7 +1,8 @@
 """Wall time of the final 100-episode Risky PointMass evaluation, as ``udac train`` runs it.
 
 The policy is the model of ``udac train``'s default preset (CVaR(0.1), lambda 1, 3 diffusion
-steps without guidance, 3 x 256 networks; :func:`~torchrl_udac.trainers.presets.preset_config`),
+steps without guidance, 3 x 256 networks, the best of 30 candidate actions;
+:func:`~torchrl_udac.trainers.presets.preset_config`),
 untrained unless ``--checkpoint`` names a ``udac train`` checkpoint.
 An untrained policy rarely reaches the goal, so most of its episodes run to the 100-step
 time-out: the slowest case. The evaluation environment is the run's
@@ -30,7 +31,7 @@ from torchrl.envs import SerialEnv
 
 from torchrl_udac.envs import RISKY_POINTMASS_ID, make_env
 from torchrl_udac.evaluation import evaluate_policy, make_evaluation_env
-from torchrl_udac.trainers import TrainConfig, load_trained, make_udac, seed_everything
+from torchrl_udac.trainers import TrainConfig, build_udac, load_trained, seed_everything
 from torchrl_udac.trainers.presets import preset_config
 
 
@@ -40,8 +41,7 @@ def _policy(checkpoint: str | None):
         return policy
     seed_everything(0)
     low, high = torch.full((2,), -0.1), torch.full((2,), 0.1)
-    policy, _, _ = make_udac(4, 2, low, high, **preset_config().model_kwargs())
-    return policy
+    return build_udac(4, 2, low, high, **preset_config().builder_kwargs()).policy
 
 
 def _timed(env, policy, episodes: int, seed: int, repeats: int):

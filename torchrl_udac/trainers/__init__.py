@@ -2,7 +2,12 @@
 over a fixed dataset, resumable checkpoints and their reloading, and a whole run from a
 :class:`TrainConfig` (:func:`run_training`, what ``udac train`` runs)."""
 
-from torchrl_udac.trainers.builder import build_udac, check_udac_distortion, make_udac
+from torchrl_udac.trainers.builder import (
+    build_udac,
+    check_udac_distortion,
+    make_udac,
+    udac_policy,
+)
 from torchrl_udac.trainers.checkpoint import (
     CheckpointError,
     atomic_torch_save,
@@ -46,4 +51,5 @@ __all__ = [
     "seed_everything",
     "set_rng_state",
     "torch_threads",
+    "udac_policy",
 ]

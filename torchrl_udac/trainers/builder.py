@@ -274,8 +274,9 @@ def udac_policy(
         >>> actor, _, loss = make_udac(4, 2, hidden=8, num_steps=2)
         >>> udac_policy(actor, loss) is actor
         True
-        >>> udac_policy(actor, loss, 10)
-        ValueSelectingPolicy(num_candidates=10)
+        >>> policy = udac_policy(actor, loss, 10)
+        >>> type(policy).__name__, policy.num_candidates, policy.actor is actor
+        ('ValueSelectingPolicy', 10, True)
     """
     if action_candidates == 1:
         return actor

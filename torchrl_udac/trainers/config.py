@@ -293,12 +293,17 @@ class TrainConfig:
     def builder_kwargs(self) -> dict[str, Any]:
         """Keyword arguments of the method's builder,
         :func:`~torchrl_udac.baselines.make_method`: :meth:`baseline_kwargs` for a TorchRL
-        baseline, :meth:`model_kwargs` and :meth:`step_kwargs` for a UDAC method."""
+        baseline, :meth:`model_kwargs`, :meth:`policy_kwargs` and :meth:`step_kwargs` for a
+        UDAC method."""
         from torchrl_udac.baselines import is_baseline
 
         if is_baseline(self.method_key):
             return self.baseline_kwargs()
-        return {**self.model_kwargs(), **self.step_kwargs()}
+        return {**self.model_kwargs(), **self.policy_kwargs(), **self.step_kwargs()}
+
+    def policy_kwargs(self) -> dict[str, Any]:
+        """Keyword arguments of UDAC's policy (see :func:`~torchrl_udac.trainers.udac_policy`)."""
+        return {"action_candidates": self.action_candidates}
 
     def step_kwargs(self) -> dict[str, Any]:
         """Keyword arguments of UDAC's gradient step (see
@@ -352,7 +357,6 @@ class TrainConfig:
             "hidden": self.hidden,
             "critic_hidden": self.critic_hidden,
             "guidance_scale": self.guidance_scale,
-            "action_candidates": self.action_candidates,
             "num_classes": None if self.label == "none" else 2,
             "distortion": self.distortion,
             "distortion_params": params,
