@@ -398,6 +398,34 @@ def test_actions_far_outside_the_action_space_warn(tmp_path):
         load_minari_buffer("demo/far-v0", root=tmp_path, batch_size=2)
 
 
+def test_sigterm_to_a_recipe_build_removes_its_staging_folder(tmp_path):
+    pytest.importorskip("mujoco")
+    root = tmp_path / "datasets"
+    argv = ["collect", "halfcheetah-medium", "--budget", "100000", "--datasets-root", str(root)]
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    process = subprocess.Popen(
+        [sys.executable, "-m", "torchrl_udac.cli", *argv],
+        env=env,
+        cwd=Path(__file__).resolve().parents[1],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+    )
+    runs = root / ".torchrl_udac-sac"
+    try:
+        deadline = time.monotonic() + 120
+        while not (runs.is_dir() and list(runs.glob(".*.tmp"))):  # the SAC run is staged
+            assert process.poll() is None, process.stderr.read().decode()
+            assert time.monotonic() < deadline
+            time.sleep(0.2)
+        time.sleep(1.0)
+        process.send_signal(signal.SIGTERM)
+        assert process.wait(timeout=60) != 0
+    finally:
+        process.kill()
+        process.wait()
+    assert not list(runs.iterdir())  # neither the staging folder nor a half-made run is left
+
+
 def test_sigterm_removes_the_scratch_copy_and_the_lock(datasets_root, tmp_path):
     scratch, run = tmp_path / "scratch", tmp_path / "run"
     scratch.mkdir()

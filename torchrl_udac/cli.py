@@ -239,7 +239,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser(*_named_preset(argv))
     args = parser.parse_args(argv)
     if args.command == "collect":
-        return _collect(args)
+        from torchrl_udac.trainers.run import terminate_cleanly
+
+        with terminate_cleanly():
+            return _collect(args)
     if args.command == "train":
         values = {f.name: getattr(args, f.name) for f in fields(TrainConfig)}
         preset = "none (the library's defaults)" if args.preset is None else args.preset

@@ -25,7 +25,7 @@ from torchrl_udac.trainers.run_data import _describe_data, _load_data, _RunData
 from torchrl_udac.trainers.threads import _close_keeping_threads, torch_threads
 from torchrl_udac.trainers.validation import _LOGGERS
 
-__all__ = ["run_training"]
+__all__ = ["run_training", "terminate_cleanly"]
 
 
 def run_training(config: TrainConfig) -> dict[str, Any]:
@@ -54,7 +54,7 @@ def run_training(config: TrainConfig) -> dict[str, Any]:
     try:
         parallel.share(config.batch_size)
         lock = lock_run_folder(config.output_dir) if parallel.is_main else contextlib.nullcontext()
-        with _terminate_cleanly(), torch_threads(config.threads), lock:
+        with terminate_cleanly(), torch_threads(config.threads), lock:
             return _train_validated(config, parallel)
     finally:
         parallel.close()
@@ -65,9 +65,10 @@ _TRAINING: list[Any] = []
 
 
 @contextlib.contextmanager
-def _terminate_cleanly() -> Iterator[None]:
+def terminate_cleanly() -> Iterator[None]:
     """Within the block, SIGTERM raises ``SystemExit(143)`` in the main thread (elsewhere it is
-    left alone), so that ``finally`` blocks and exit handlers run. While a trainer runs (see
+    left alone), so that ``finally`` blocks and exit handlers run (``udac train`` and ``udac
+    collect``: a stopped build removes its staging folder). While a trainer runs (see
     :data:`_TRAINING`), it stops at the end of the gradient step under way instead: an exception
     raised from a signal handler deep inside an update (in autograd, say) may reach the top as
     another exception."""
