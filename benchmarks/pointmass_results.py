@@ -51,7 +51,7 @@ from typing import Any
 
 import numpy as np
 
-from torchrl_udac._atomic import atomic_save_figure, atomic_write_text
+from torchrl_udac._atomic import atomic_write_text, save_pyplot_figure
 from torchrl_udac.baselines import METHODS, canonical_method
 from torchrl_udac.evaluation import (
     PAPER_RISKY_NAVIGATION,
@@ -234,11 +234,7 @@ def plot_lambda(points: dict[float, dict[int, float]], path: Path) -> None:
     ax.set_title("Risky PointMass: CVaR_0.1 against lambda")
     ax.legend()
     fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    try:
-        atomic_save_figure(fig, path, dpi=120)
-    finally:
-        plt.close(fig)
+    save_pyplot_figure(fig, path, dpi=120)
 
 
 def dataset_note(summaries: Iterable[dict[str, Any]]) -> str:

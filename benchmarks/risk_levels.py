@@ -50,7 +50,7 @@ from typing import Any
 
 import numpy as np
 
-from torchrl_udac._atomic import atomic_save_figure, atomic_write_text
+from torchrl_udac._atomic import atomic_write_text, save_pyplot_figure
 from torchrl_udac.evaluation import cvar, mean_std, plotting_available
 from torchrl_udac.flags import comma_list
 from torchrl_udac.sweep import (
@@ -376,11 +376,7 @@ def plot_levels(summary: dict[str, Any], path: Path) -> bool:
     axes[0].legend(fontsize=7)
     fig.suptitle("Risky PointMass: CVaR_alpha and mean return against alpha")
     fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    try:
-        atomic_save_figure(fig, path, dpi=120)
-    finally:
-        plt.close(fig)
+    save_pyplot_figure(fig, path, dpi=120)
     return True
 
 

@@ -26,6 +26,7 @@ __all__ = [
     "atomic_torch_save",
     "atomic_write_text",
     "exchange_paths",
+    "save_pyplot_figure",
     "temporary_beside",
 ]
 
@@ -96,6 +97,18 @@ def atomic_save_figure(figure: Any, path: str | os.PathLike, **savefig_kwargs: A
     with temporary_beside(path, ".png") as temporary:
         figure.savefig(temporary, format="png", **savefig_kwargs)
     return Path(path)
+
+
+def save_pyplot_figure(figure: Any, path: str | os.PathLike, **savefig_kwargs: Any) -> Path:
+    """Saves a ``matplotlib.pyplot`` figure as PNG to ``path`` atomically (its folder made
+    first), then closes it, also when saving fails, so that pyplot does not keep it."""
+    import matplotlib.pyplot as plt
+
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    try:
+        return atomic_save_figure(figure, path, **savefig_kwargs)
+    finally:
+        plt.close(figure)
 
 
 def exchange_paths(first: str | os.PathLike, second: str | os.PathLike) -> bool:

@@ -59,7 +59,7 @@ def load_trained(
     run's classifier guidance scale and ``action_candidates`` the number of actions its policy
     chooses from (UDAC only; see :func:`~torchrl_udac.trainers.udac_policy`).
     """
-    from torchrl_udac.baselines import make_method
+    from torchrl_udac.baselines import is_baseline, make_method
     from torchrl_udac.trainers import check_state_dict_matches, load_checkpoint
 
     path = Path(path)
@@ -71,16 +71,14 @@ def load_trained(
     method = model.pop("method", "udac")
     obs_dim, act_dim = model.pop("observation_dim"), model.pop("action_dim")
     low, high = model.pop("action_low"), model.pop("action_high")
-    if guidance_scale is not None:
-        if "guidance_scale" not in model:  # a method without classifier guidance
-            raise ValueError(f"guidance_scale (--guidance-scale) applies to UDAC, not to {method}.")
-        model["guidance_scale"] = guidance_scale
-    if action_candidates is not None:
-        if "guidance_scale" not in model:  # only UDAC's builder takes either
-            raise ValueError(
-                f"action_candidates (--action-candidates) applies to UDAC, not to {method}."
-            )
-        model["action_candidates"] = action_candidates
+    overrides = {"guidance_scale": guidance_scale, "action_candidates": action_candidates}
+    for name, value in overrides.items():
+        if value is None:
+            continue
+        if is_baseline(method):
+            flag = "--" + name.replace("_", "-")
+            raise ValueError(f"{name} ({flag}) applies to UDAC, not to {method}.")
+        model[name] = value
     algorithm = make_method(method, obs_dim, act_dim, low, high, **model)
     policy, loss = algorithm.policy, algorithm.loss
     check_state_dict_matches(loss, payload["loss"], what=f"checkpoint {path}")
